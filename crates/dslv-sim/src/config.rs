@@ -277,9 +277,9 @@ impl WaterParameters {
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum DriveUnit {
-    /// The value is the track's tractive drive force at the sprocket \[N\] (default: the seed's
-    /// constant drives then give 0.38 m/s, inside the 0.1–0.4 m/s range of its CFD).
-    #[default]
+    /// The value is the track's tractive drive force at the sprocket \[N\] (the seed's
+    /// constant drives then give 0.38 m/s, inside the 0.1–0.4 m/s range of its CFD, but the
+    /// variable scenario's spiral tightens instead of widening: docs/simulator.md).
     SprocketForceN,
     /// The value is the sprocket torque \[N·m\]; force = value / sprocket radius.
     SprocketTorqueNm,
@@ -290,6 +290,8 @@ pub enum DriveUnit {
     /// `tracks.sprocket_radius_m` (the seed's constant drives give 0.131 and 0.209 m/s, the
     /// variable ones up to 0.340 m/s, inside its 0.1–0.4 m/s CFD range). The servo's force,
     /// limited by `drive.servo_max_torque_nm`, is what trajectories record as the drive.
+    /// The default: the only reading under which the seed's Figure 10 shapes appear.
+    #[default]
     SprocketSpeedDegps,
 }
 
@@ -297,7 +299,7 @@ pub enum DriveUnit {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct DriveParameters {
-    /// Unit of the drive expressions' values. Default `sprocket_force_n`.
+    /// Unit of the drive expressions' values. Default `sprocket_speed_degps`.
     pub unit: DriveUnit,
     /// Largest sprocket torque the speed servo of `sprocket_speed_degps` can apply (the
     /// motor and reducer's capacity) \[N·m\]; the belt force limit is this over
@@ -663,6 +665,7 @@ mod tests {
         assert_eq!(proto.vehicle, want.vehicle);
         assert_eq!(proto.tracks, want.tracks);
         assert_eq!(proto.water, want.water);
+        assert_eq!(proto.drive, want.drive);
         let seed = SimConfig::load(&root.join("soil/seed.toml")).expect("seed.toml");
         assert_eq!(seed.soil, SoilParameters::seed());
         let deep = SimConfig::load(&root.join("soil/deep_sea.toml")).expect("deep_sea.toml");

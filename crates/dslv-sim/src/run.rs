@@ -13,18 +13,17 @@ impl SimConfig {
     /// Reads a raw drive-expression value as a track drive force \[N\] by `drive.unit`:
     /// force as is, torque \[N·m\] over the sprocket radius, or torque \[N·mm\] / 1000 over it.
     ///
-    /// Under `sprocket_speed_degps` the value is a speed, not a force: the force is whatever
-    /// the speed servo needs at the moment, which only a running [`Simulator`] knows
-    /// ([`Simulator::step_speeds`] returns it), so this returns NaN, which every consumer
-    /// rejects as a non-finite drive. Use [`SimConfig::belt_speed`] for that reading.
-    pub fn drive_force(&self, raw: f64) -> Newtons {
+    /// `None` under `sprocket_speed_degps`: the value is a speed, not a force, and the force
+    /// is whatever the speed servo needs at the moment, which only a running [`Simulator`]
+    /// knows ([`Simulator::step_speeds`] returns it). Use [`SimConfig::belt_speed`] there.
+    pub fn drive_force(&self, raw: f64) -> Option<Newtons> {
         let r = self.tracks.sprocket_radius_m;
-        Newtons(match self.drive.unit {
-            DriveUnit::SprocketForceN => raw,
-            DriveUnit::SprocketTorqueNm => raw / r,
-            DriveUnit::SprocketTorqueNmm => raw * 1e-3 / r,
-            DriveUnit::SprocketSpeedDegps => f64::NAN,
-        })
+        match self.drive.unit {
+            DriveUnit::SprocketForceN => Some(Newtons(raw)),
+            DriveUnit::SprocketTorqueNm => Some(Newtons(raw / r)),
+            DriveUnit::SprocketTorqueNmm => Some(Newtons(raw * 1e-3 / r)),
+            DriveUnit::SprocketSpeedDegps => None,
+        }
     }
 
     /// Reads a raw drive-expression value as a sprocket speed in deg/s (the
@@ -35,13 +34,13 @@ impl SimConfig {
         MetresPerSecond(raw.to_radians() * self.tracks.sprocket_radius_m)
     }
 
-    /// Both tracks' drive forces \[N\] from the expressions at time `t` \[s\] (NaN under
-    /// the speed reading, see [`SimConfig::drive_force`]).
-    pub fn drive_forces(&self, left: &DriveExpr, right: &DriveExpr, t: f64) -> DriveForces {
-        DriveForces {
-            left: self.drive_force(left.eval(t)),
-            right: self.drive_force(right.eval(t)),
-        }
+    /// Both tracks' drive forces \[N\] from the expressions at time `t` \[s\]; `None` under
+    /// the speed reading (see [`SimConfig::drive_force`]).
+    pub fn drive_forces(&self, left: &DriveExpr, right: &DriveExpr, t: f64) -> Option<DriveForces> {
+        Some(DriveForces {
+            left: self.drive_force(left.eval(t))?,
+            right: self.drive_force(right.eval(t))?,
+        })
     }
 }
 
@@ -102,28 +101,26 @@ pub fn simulate_each(
     let interval = config.integration.sample_interval_s;
     let per_sample = (interval / dt).round() as u64;
     let n_samples = (duration.0 / interval + 1e-9).floor() as u64;
-    let speed = config.drive.unit.is_speed();
-    let speeds = |t: f64| -> Result<[f64; 2], SimError> {
-        let (l, r) = (
-            config.belt_speed(left.eval(t)).0,
-            config.belt_speed(right.eval(t)).0,
-        );
-        if l.is_finite() && r.is_finite() {
-            Ok([l, r])
+    // What the drives command at `t`: forces, or (speed reading) belt speeds.
+    let command = |t: f64| -> Result<Command, SimError> {
+        if let Some(forces) = config.drive_forces(left, right, t) {
+            return Ok(Command::Forces(forces));
+        }
+        let (l, r) = (config.belt_speed(left.eval(t)), config.belt_speed(right.eval(t)));
+        if l.0.is_finite() && r.0.is_finite() {
+            Ok(Command::Speeds(l, r))
         } else {
             Err(SimError::NonFiniteDrive {
                 t_s: t,
-                left: l,
-                right: r,
+                left: l.0,
+                right: r.0,
             })
         }
     };
     let sample = |sim: &Simulator, t: f64| -> Result<Sample, SimError> {
-        let drive = if speed {
-            let [l, r] = speeds(t)?;
-            sim.servo_forces(l, r)
-        } else {
-            config.drive_forces(left, right, t)
+        let drive = match command(t)? {
+            Command::Forces(forces) => forces,
+            Command::Speeds(l, r) => sim.servo_forces(l.0, r.0),
         };
         if !drive.is_finite() {
             return Err(SimError::NonFiniteDrive {
@@ -143,12 +140,11 @@ pub fn simulate_each(
     let mut step = 0u64;
     for i in 1..=n_samples {
         for _ in 0..per_sample {
-            let t = step as f64 * dt;
-            if speed {
-                let [l, r] = speeds(t)?;
-                sim.step_speeds(MetresPerSecond(l), MetresPerSecond(r))?;
-            } else {
-                sim.step(config.drive_forces(left, right, t))?;
+            match command(step as f64 * dt)? {
+                Command::Forces(forces) => sim.step(forces)?,
+                Command::Speeds(l, r) => {
+                    sim.step_speeds(l, r)?;
+                }
             }
             step += 1;
         }
@@ -158,4 +154,12 @@ pub fn simulate_each(
         )?;
     }
     Ok(())
+}
+
+/// A step's drive command under the config's reading.
+enum Command {
+    /// Track drive forces.
+    Forces(DriveForces),
+    /// Belt speeds for the speed servos (left, right).
+    Speeds(MetresPerSecond, MetresPerSecond),
 }

@@ -172,18 +172,20 @@ mod tests {
     }
 
     #[test]
-    fn speed_reading_files_select_the_speed_servo_over_the_built_in_scenarios() {
+    fn force_reading_files_select_the_force_drive_over_the_built_in_scenarios() {
         let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs");
-        let file = Scenario::load(&root.join("scenarios/variable_speed.toml")).expect("file");
+        let file = Scenario::load(&root.join("scenarios/variable_force.toml")).expect("file");
         let mut want = Scenario::named("variable").expect("variable");
-        want.config.drive.unit = crate::DriveUnit::SprocketSpeedDegps;
+        assert!(want.config.drive.unit.is_speed(), "built-in scenarios read speeds");
+        want.config.drive.unit = crate::DriveUnit::SprocketForceN;
         assert_eq!(file.left.source(), want.left.source());
         assert_eq!(file.right.source(), want.right.source());
         assert_eq!(file.duration, want.duration);
         assert_eq!(file.config, want.config);
-        let overlay = want
+        let overlay = Scenario::named("variable")
+            .expect("variable")
             .config
-            .merged_with_file(&root.join("vehicle/speed_drive.toml"))
+            .merged_with_file(&root.join("vehicle/force_drive.toml"))
             .expect("overlay");
         assert_eq!(overlay, want.config);
         assert_eq!(crate::DriveParameters::default().servo_max_torque_nm, 170.0);

@@ -33,10 +33,21 @@ fn quiet() -> SimConfig {
     c
 }
 
+/// `config` with the drive values read as track forces in N (the default reads sprocket
+/// speeds).
+fn force_reading(mut config: SimConfig) -> SimConfig {
+    config.drive.unit = DriveUnit::SprocketForceN;
+    config
+}
+
 #[test]
 fn step_drive_values_reach_the_tracks_with_the_configured_unit() {
     let e = DriveExpr::parse("STEP(Time,0,0,0.01,50)").expect("parse");
     let mut c = SimConfig::default();
+    assert_eq!(c.drive.unit, DriveUnit::SprocketSpeedDegps, "the default reading");
+    assert_eq!(c.drive_force(50.0), None, "a speed is not a force");
+    assert_eq!(c.drive_forces(&e, &e, 1.0), None);
+    c.drive.unit = DriveUnit::SprocketForceN;
     for (t, want) in [
         (0.0025, 7.8125),
         (0.005, 25.0),
@@ -44,14 +55,14 @@ fn step_drive_values_reach_the_tracks_with_the_configured_unit() {
         (0.01, 50.0),
     ] {
         assert!(
-            (c.drive_forces(&e, &e, t).left.0 - want).abs() < STEP_TOL,
+            (c.drive_forces(&e, &e, t).expect("force").left.0 - want).abs() < STEP_TOL,
             "t = {t}"
         );
     }
     c.drive.unit = DriveUnit::SprocketTorqueNm;
-    assert!((c.drive_force(50.0).0 - 50.0 / 0.15).abs() < 1e-9);
+    assert!((c.drive_force(50.0).expect("force").0 - 50.0 / 0.15).abs() < 1e-9);
     c.drive.unit = DriveUnit::SprocketTorqueNmm;
-    assert!((c.drive_force(50_000.0).0 - 50.0 / 0.15).abs() < 1e-9);
+    assert!((c.drive_force(50_000.0).expect("force").0 - 50.0 / 0.15).abs() < 1e-9);
 }
 
 #[test]
@@ -120,7 +131,7 @@ fn thrust_converges_to_wong_as_the_shoe_count_grows() {
 #[test]
 fn straight_line_terminal_speed_and_time_constant_match_the_drag_law() {
     // Two tracks at 50 N: F = 100 N, v∞ = √(F/k_d) = 0.3317 m/s, v(t) = v∞ tanh(t/τ).
-    let mut c = quiet();
+    let mut c = force_reading(quiet());
     c.tracks.internal_resistance_n = 0.0;
     c.tracks.internal_damping_n_per_mps = 0.0;
     let traj = run(&c, "50", "50", 60.0);
@@ -242,13 +253,14 @@ fn skid_steering_follows_kinematics_on_stiff_soil_and_widens_with_slip() {
 }
 
 #[test]
-fn energy_balances_within_one_percent() {
+fn force_driven_energy_balances_within_one_percent() {
     let s = Scenario::named("constant").expect("constant");
-    let mut sim = Simulator::new(&s.config).expect("sim");
+    let c = force_reading(s.config.clone());
+    let mut sim = Simulator::new(&c).expect("sim");
     let e0 = sim.kinetic_energy();
     while sim.time().0 < 30.0 {
         let t = sim.time().0;
-        sim.step(s.config.drive_forces(&s.left, &s.right, t))
+        sim.step(c.drive_forces(&s.left, &s.right, t).expect("force"))
             .expect("step");
     }
     let e = sim.energy();
@@ -288,22 +300,23 @@ fn identical_runs_are_bit_identical() {
 
 #[test]
 fn equal_drives_without_current_give_zero_yaw() {
-    let traj = run(
-        &quiet(),
-        "STEP(Time,0,0,0.01,80)",
-        "STEP(Time,0,0,0.01,80)",
-        20.0,
-    );
-    let last = traj.samples.last().expect("samples").state;
-    assert!(last.x.0 > 5.0);
-    assert!(last.theta.0.abs() < SYMMETRY_TOL, "θ {}", last.theta.0);
-    assert!(last.y.0.abs() < SYMMETRY_TOL, "y {}", last.y.0);
+    // 80 deg/s (0.209 m/s belts) under the default reading, 80 N per track under the force one.
+    for c in [quiet(), force_reading(quiet())] {
+        let traj = run(&c, "STEP(Time,0,0,0.01,80)", "STEP(Time,0,0,0.01,80)", 20.0);
+        let last = traj.samples.last().expect("samples").state;
+        assert!(last.x.0 > 3.5, "{:?}: x {}", c.drive.unit, last.x.0);
+        assert!(last.theta.0.abs() < SYMMETRY_TOL, "θ {}", last.theta.0);
+        assert!(last.y.0.abs() < SYMMETRY_TOL, "y {}", last.y.0);
+    }
 }
 
+/// Under the force reading (80 and 50 N: 0.38 m/s, R ≈ 1.9 m) the constant drives loop
+/// several times, each loop centre further along the current.
 #[test]
-fn constant_scenario_loops_more_than_once_and_drifts_with_the_current() {
+fn force_reading_constant_scenario_loops_more_than_once_and_drifts_with_the_current() {
     let s = Scenario::named("constant").expect("constant");
-    let traj = simulate(&s.config, &s.left, &s.right, s.duration, &mut |_| {}).expect("run");
+    let c = force_reading(s.config.clone());
+    let traj = simulate(&c, &s.left, &s.right, s.duration, &mut |_| {}).expect("run");
     let last = traj.samples.last().expect("samples").state;
     assert!(
         last.theta.0 > 2.0 * std::f64::consts::PI,
@@ -331,20 +344,21 @@ fn constant_scenario_loops_more_than_once_and_drifts_with_the_current() {
     }
 }
 
-/// The seed's Figure 10b shows a spiral of increasing radius. This model does not
-/// reproduce the growth (measured per loop: 2.37, 1.91, 1.91 m): the drive difference
+/// The seed's Figure 10b shows a spiral of increasing radius. Under the force reading this
+/// model does not reproduce the growth (measured per loop: 2.37, 1.91, 1.91 m): the drive difference
 /// stays 50 N throughout, the yaw balance is mostly the saturated lateral soil shear, and
 /// the yaw rate settles later than the speed, so R = V/ω falls after the first loop. None
 /// of the mechanisms evaluated (added mass, Kitano's μ_t(R), rate-dependent lateral
 /// resistance, larger yaw drag) widens it with defensible values; see docs/simulator.md,
 /// "Why the variable spiral does not widen", and the mechanism test below. What the
-/// default does show: a tighter turn than the constant scenario, looping several times
-/// with a radius that stays bounded.
+/// force reading does show: a tighter turn than the constant scenario, looping several
+/// times with a radius that stays bounded. (The default speed reading widens it: below.)
 #[test]
-fn variable_scenario_loops_tighter_than_the_constant_one() {
+fn force_reading_variable_scenario_loops_tighter_than_the_constant_one() {
     let radius_after = |name: &str, t0: f64| {
         let s = Scenario::named(name).expect("scenario");
-        let traj = simulate(&s.config, &s.left, &s.right, s.duration, &mut |_| {}).expect("run");
+        let c = force_reading(s.config.clone());
+        let traj = simulate(&c, &s.left, &s.right, s.duration, &mut |_| {}).expect("run");
         let seg: Vec<_> = traj.samples.iter().filter(|x| x.t.0 >= t0).collect();
         let v = seg.iter().map(|x| x.state.vx.0).sum::<f64>();
         let w = seg.iter().map(|x| x.state.omega.0).sum::<f64>();
@@ -392,7 +406,7 @@ fn radius_follows_the_drive_ramp_when_a_rate_dependent_yaw_resistance_dominates(
     /// Spread allowed between the 10 s windows after the ramp (measured < 0.1 %).
     const PLATEAU_REL_TOL: f64 = 0.005;
     let s = Scenario::named("variable").expect("variable");
-    let mut c = quiet();
+    let mut c = force_reading(quiet());
     c.tracks.lateral_shear_factor = 0.0;
     c.water.yaw_drag_nms2 = 2000.0;
     let traj = simulate(&c, &s.left, &s.right, Seconds(60.0), &mut |_| {}).expect("run");
@@ -413,26 +427,19 @@ fn radius_follows_the_drive_ramp_when_a_rate_dependent_yaw_resistance_dominates(
     }
 }
 
-// ---- The speed reading of the drives (`drive.unit = "sprocket_speed_degps"`) ----
+// ---- The default speed reading of the drives (`drive.unit = "sprocket_speed_degps"`) ----
 
 /// A belt's speed under the servo may differ from its command by round-off only \[m/s\]
 /// (the servo is an exact velocity constraint while below its force limit).
 const SERVO_SPEED_TOL_MPS: f64 = 1e-9;
 
-/// `config` with the drive values read as sprocket speeds in deg/s.
-fn speed_reading(mut config: SimConfig) -> SimConfig {
-    config.drive.unit = DriveUnit::SprocketSpeedDegps;
-    config
-}
-
 #[test]
 fn speed_reading_holds_the_belts_at_the_commanded_speed_and_records_the_servo_force() {
     let s = Scenario::named("constant").expect("constant");
-    let c = speed_reading(s.config.clone());
+    let c = s.config.clone();
     // 50 and 80 deg/s at the 0.15 m sprocket.
     let (want_l, want_r) = (50f64.to_radians() * 0.15, 80f64.to_radians() * 0.15);
     assert!((c.belt_speed(50.0).0 - 0.1309).abs() < 1e-4);
-    assert!(c.drive_force(50.0).0.is_nan(), "a speed is not a force");
     let traj = simulate(&c, &s.left, &s.right, Seconds(10.0), &mut |_| {}).expect("run");
     // Steady state (the STEP reaches its value at 0.01 s): the belts run at the command.
     for smp in traj.samples.iter().filter(|x| x.t.0 >= 0.1) {
@@ -471,7 +478,7 @@ fn speed_servo_force_is_clipped_at_the_motor_capacity() {
     // 2 N·m at the 0.15 m sprocket: 13.3 N, below the ≈ 30–50 N the outer track needs.
     const LIMIT_N: f64 = 2.0 / 0.15;
     let s = Scenario::named("constant").expect("constant");
-    let mut c = speed_reading(s.config.clone());
+    let mut c = s.config.clone();
     c.drive.servo_max_torque_nm = 2.0;
     let traj = simulate(&c, &s.left, &s.right, Seconds(10.0), &mut |_| {}).expect("run");
     for smp in &traj.samples {
@@ -506,7 +513,7 @@ fn speed_servo_force_is_clipped_at_the_motor_capacity() {
 #[test]
 fn speed_servo_energy_balances_within_one_percent() {
     let s = Scenario::named("constant").expect("constant");
-    let c = speed_reading(s.config.clone());
+    let c = s.config.clone();
     let mut sim = Simulator::new(&c).expect("sim");
     let e0 = sim.kinetic_energy();
     while sim.time().0 < 30.0 {
@@ -531,15 +538,15 @@ fn speed_servo_energy_balances_within_one_percent() {
 /// ramp (measured per 5 s window 1.93, 2.34, 2.57, 2.79, 2.84 m), then holds (10 s windows
 /// 2.78–2.87 m to 120 s, the current modulating it by ±2 %).
 #[test]
-fn speed_reading_widens_the_variable_spiral_through_the_ramp_then_holds() {
+fn variable_scenario_spiral_widens_through_the_ramp_then_holds() {
     /// Least growth of R from one 5 s window of 0–25 s to the next (measured ≥ 1.9 %).
     const RAMP_GROWTH_MIN: f64 = 0.01;
     /// Largest shrink allowed after the ramp, relative to the 20–30 s window (measured
     /// 2.5 %, the current's modulation).
     const PLATEAU_SHRINK_TOL: f64 = 0.05;
     let s = Scenario::named("variable").expect("variable");
-    let c = speed_reading(s.config.clone());
-    let traj = simulate(&c, &s.left, &s.right, s.duration, &mut |_| {}).expect("run");
+    assert!(s.config.drive.unit.is_speed(), "the scenario reads speeds");
+    let traj = simulate(&s.config, &s.left, &s.right, s.duration, &mut |_| {}).expect("run");
     let ramp: Vec<f64> = (0..5)
         .map(|k| window_radius(&traj, 5.0 * k as f64, 5.0 * (k + 1) as f64))
         .collect();
@@ -571,7 +578,7 @@ fn speed_reading_widens_the_variable_spiral_through_the_ramp_then_holds() {
 /// moves with the 25 N current (+Y), measured 0.45 m from the first full turn to the last
 /// (one 2.4 mm without the current).
 #[test]
-fn speed_reading_constant_scenario_loops_and_drifts_with_the_current() {
+fn constant_scenario_loops_and_drifts_with_the_current() {
     /// Least move of the loop centre towards the current (+Y) between the first and the
     /// last full turn \[m\].
     const DRIFT_MIN_M: f64 = 0.3;
@@ -599,9 +606,10 @@ fn speed_reading_constant_scenario_loops_and_drifts_with_the_current() {
         let (a, b) = (centre(0.0), centre(end - turn));
         [b[0] - a[0], b[1] - a[1]]
     };
-    let with = drift(&speed_reading(s.config.clone()));
+    assert!(s.config.drive.unit.is_speed(), "the scenario reads speeds");
+    let with = drift(&s.config);
     assert!(with[1] > DRIFT_MIN_M, "centre moved {with:?}");
-    let without = drift(&speed_reading(quiet()));
+    let without = drift(&quiet());
     assert!(
         without[0].hypot(without[1]) < STILL_MAX_M,
         "centre moved {without:?} without the current"
@@ -632,7 +640,7 @@ fn speed_reading_skid_steer_radius_approaches_kinematics_from_above_as_the_soil_
     // enough for it; the soil stiffens as the shear deformation modulus K falls from the
     // seed's 25 mm. Measured R: 1.985, 1.978, 1.973, 1.970 m.
     for k in [0.025, 0.01, 0.004, 0.0015] {
-        let mut c = speed_reading(quiet());
+        let mut c = quiet();
         c.tracks.lateral_shear_factor = 0.1;
         c.drive.servo_max_torque_nm = 1e4;
         c.soil.shear_modulus_m = k;
