@@ -8,11 +8,11 @@ use std::time::Duration;
 
 use anyhow::{Context, Result, bail};
 use dslv_can::{
-    BusSpec, DriveOptions, DriveReport, ExprProfile, GatewayConfig, LoopbackHub, Phase,
-    SocketCanBus, StopReason,
+    BeltSpeedProfile, BeltSpeeds, BusSpec, DriveOptions, DriveProfile, DriveReport, ExprProfile,
+    ExprReading, GatewayConfig, LoopbackHub, Phase, SocketCanBus, StopReason,
 };
 use dslv_sim::Scenario;
-use dslv_types::{DriveExpr, Seconds};
+use dslv_types::{DriveExpr, DriveForces, Seconds};
 use indicatif::{ProgressBar, ProgressStyle};
 
 use crate::cmd::emulate;
@@ -38,12 +38,21 @@ pub struct Args {
     /// A named drive scenario from dslv-sim: constant, variable or prototype.
     #[arg(long, conflicts_with_all = ["left", "right"], required_unless_present_all = ["left", "right"])]
     pub scenario: Option<String>,
-    /// Left track force \[N\] as a RecurDyn expression, e.g. `STEP(Time,0,0,0.01,50)`.
+    /// Left track drive as a RecurDyn expression, e.g. `STEP(Time,0,0,0.01,50)`, read by
+    /// --unit.
     #[arg(long, requires = "right", allow_hyphen_values = true)]
     pub left: Option<String>,
-    /// Right track force \[N\] as a RecurDyn expression.
+    /// Right track drive as a RecurDyn expression, read by --unit.
     #[arg(long, requires = "left", allow_hyphen_values = true)]
     pub right: Option<String>,
+    /// How --left/--right values are read: `speed` = sprocket speed in deg/s, held by the
+    /// drives' speed loops (cyclic synchronous velocity; belt speed = deg/s in rad/s x
+    /// drive.sprocket_radius_m; the simulator's default reading), or `force` = track force
+    /// in N (cyclic synchronous or profile torque). With --scenario the scenario's own
+    /// reading (its simulator drive.unit) decides. A --config file that sets the other
+    /// drive.command is an error.
+    #[arg(long, value_enum, default_value_t = ExprUnit::Speed, conflicts_with = "scenario")]
+    pub unit: ExprUnit,
     /// Seconds to drive once the drives are enabled (default: the scenario's duration;
     /// with --left/--right: until Ctrl-C).
     #[arg(long)]
@@ -61,6 +70,15 @@ pub struct Args {
     /// With `--bus loopback`: simulator configuration file for the emulated vehicle.
     #[arg(long)]
     pub sim_config: Option<PathBuf>,
+}
+
+/// How custom `--left/--right` expressions are read.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum ExprUnit {
+    /// Track force \[N\]: torque mode.
+    Force,
+    /// Sprocket speed \[deg/s\]: velocity mode.
+    Speed,
 }
 
 /// The exit code for a report.
@@ -111,25 +129,70 @@ pub fn run(args: Args) -> Result<ExitCode> {
         (None, Some(s)) if s.name == "prototype" => GatewayConfig::prototype(),
         (None, _) => GatewayConfig::default(),
     };
-    let (profile, name, default_duration) = match &scenario {
-        Some(s) => {
-            // Scenario values are read by the scenario's own drive unit, then sent as forces.
-            let c = s.config.clone();
-            let (l, r) = (s.left.clone(), s.right.clone());
-            let p: Box<dyn dslv_can::DriveProfile> =
-                Box::new(move |t: Seconds| c.drive_forces(&l, &r, t.0));
-            (p, s.name.clone(), Some(s.duration.0))
-        }
-        None => {
-            let (Some(l), Some(r)) = (&args.left, &args.right) else {
-                bail!("give --scenario NAME or both --left EXPR and --right EXPR");
-            };
-            let left = DriveExpr::parse(l).with_context(|| format!("--left {l:?}"))?;
-            let right = DriveExpr::parse(r).with_context(|| format!("--right {r:?}"))?;
-            let p: Box<dyn dslv_can::DriveProfile> = Box::new(ExprProfile { left, right });
-            (p, "custom".to_string(), None)
-        }
-    };
+    let (profile, name, default_duration, reading): (Box<dyn DriveProfile>, _, _, String) =
+        match &scenario {
+            Some(s) if s.config.drive.unit.is_speed() => {
+                // Sprocket speeds in deg/s as belt speeds, by the scenario's own sprocket.
+                let c = s.config.clone();
+                let (l, r) = (s.left.clone(), s.right.clone());
+                let p = BeltSpeedProfile(move |t: Seconds| BeltSpeeds {
+                    left: c.belt_speed(l.eval(t.0)),
+                    right: c.belt_speed(r.eval(t.0)),
+                });
+                let why = format!(
+                    "scenario {} reads its drive values as sprocket speeds (deg/s)",
+                    s.name
+                );
+                (Box::new(p), s.name.clone(), Some(s.duration.0), why)
+            }
+            Some(s) => {
+                // Force and torque readings: forces by the scenario's own drive unit.
+                let c = s.config.clone();
+                let (l, r) = (s.left.clone(), s.right.clone());
+                let p = move |t: Seconds| {
+                    // Some for every reading but the speed one, handled above.
+                    c.drive_forces(&l, &r, t.0)
+                        .unwrap_or(DriveForces::default())
+                };
+                let why = format!("scenario {} reads its drive values as track forces", s.name);
+                (Box::new(p), s.name.clone(), Some(s.duration.0), why)
+            }
+            None => {
+                let (Some(l), Some(r)) = (&args.left, &args.right) else {
+                    bail!("give --scenario NAME or both --left EXPR and --right EXPR");
+                };
+                let left = DriveExpr::parse(l).with_context(|| format!("--left {l:?}"))?;
+                let right = DriveExpr::parse(r).with_context(|| format!("--right {r:?}"))?;
+                let reading = match args.unit {
+                    ExprUnit::Force => ExprReading::TrackForceN,
+                    ExprUnit::Speed => ExprReading::SprocketSpeedDegps {
+                        sprocket_radius_m: cfg.drive.sprocket_radius_m,
+                    },
+                };
+                let why = match args.unit {
+                    ExprUnit::Force => "--unit force gives track forces",
+                    ExprUnit::Speed => "--unit speed (the default) gives sprocket speeds (deg/s)",
+                };
+                let p = ExprProfile {
+                    left,
+                    right,
+                    reading,
+                };
+                (Box::new(p), "custom".to_string(), None, why.to_string())
+            }
+        };
+    let mode = profile.mode();
+    match cfg.drive.command {
+        Some(set) if set != mode => bail!(
+            "{} sets drive.command = \"{set}\", but {reading}, which needs {mode} mode; \
+             remove drive.command from the file or set it to \"{mode}\"",
+            args.config
+                .as_ref()
+                .map_or("the configuration".to_string(), |p| p.display().to_string())
+        ),
+        _ => cfg.drive.command = Some(mode),
+    }
+    tracing::info!("{mode} mode: {reading}");
     let duration = match args.duration.or(default_duration) {
         Some(d) if d.is_finite() && d > 0.0 => Some(Seconds(d)),
         Some(d) => bail!("--duration {d} must be positive"),

@@ -6,8 +6,8 @@ use std::time::Duration;
 
 use anyhow::{Context, Result, bail};
 use dslv_can::{
-    BusSpec, CanError, FaultSpec, GatewayConfig, Plant, PlantReading, SocketCanBus, TrackMotion,
-    VehicleEmulator,
+    BusSpec, CanError, FaultSpec, GatewayConfig, Plant, PlantCommand, PlantReading, SocketCanBus,
+    TrackMotion, VehicleEmulator,
 };
 use dslv_sim::{Scenario, SimConfig, Simulator};
 use dslv_types::{DriveForces, RadiansPerSecond, Seconds};
@@ -40,7 +40,11 @@ pub struct Args {
     pub duration: Option<f64>,
 }
 
-/// [`Plant`] over the dslv-sim simulator: forces in, state and sprocket motion out.
+/// [`Plant`] over the dslv-sim simulator: forces (drives in a torque mode,
+/// `Simulator::step`) or belt speeds (drives in cyclic synchronous velocity, held by the
+/// simulator's force-limited speed servos, `Simulator::step_speeds`) in; state, sprocket
+/// motion and the forces applied out. Which one the drives use is decided on the bus, by
+/// the mode the gateway writes, whatever the simulator config's `drive.unit`.
 pub struct SimPlant {
     sim: Simulator,
     radius_m: f64,
@@ -62,12 +66,20 @@ impl SimPlant {
 }
 
 impl Plant for SimPlant {
-    fn step(&mut self, forces: DriveForces, dt: Seconds) -> Result<PlantReading, CanError> {
+    fn step(&mut self, command: PlantCommand, dt: Seconds) -> Result<PlantReading, CanError> {
         let steps = (dt.0 / self.sim.dt().0).round().max(1.0) as usize;
+        let plant_err = |e: dslv_sim::SimError| CanError::Plant(e.to_string());
+        let mut applied = DriveForces::default();
         for _ in 0..steps {
-            self.sim
-                .step(forces)
-                .map_err(|e| CanError::Plant(e.to_string()))?;
+            applied = match command {
+                PlantCommand::Forces(f) => {
+                    self.sim.step(f).map_err(plant_err)?;
+                    f
+                }
+                PlantCommand::BeltSpeeds(v) => {
+                    self.sim.step_speeds(v.left, v.right).map_err(plant_err)?
+                }
+            };
         }
         let tracks = self.sim.tracks();
         let motion = |t: &dslv_types::TrackTelemetry| TrackMotion {
@@ -78,6 +90,7 @@ impl Plant for SimPlant {
             state: self.sim.state(),
             left: motion(&tracks.left),
             right: motion(&tracks.right),
+            forces: applied,
         })
     }
 }

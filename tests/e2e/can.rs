@@ -3,6 +3,7 @@
 //! exit codes as documented in docs/can.md.
 
 use dslv_can::{FrameKind, LogRecord};
+use dslv_sim::Scenario;
 use dslv_types::{PoseSource, Source, Trajectory};
 
 use crate::common::{Run, fails, run_in, s, tempdir};
@@ -11,6 +12,13 @@ use crate::common::{Run, fails, run_in, s, tempdir};
 const EXIT_SAFETY_STOP: i32 = 3;
 /// Exit code of a start-up failure.
 const EXIT_SETUP_FAILED: i32 = 4;
+/// Recorded belt speed against the scenario's commanded one \[m/s\]: one unit of target
+/// and actual velocity (1 rpm at the motor) is 0.98 mm/s of belt on the full-scale drive
+/// train (1:160, 0.15 m sprocket); measured deviation 0.06 mm/s.
+const BELT_SPEED_TOL_MPS: f64 = 1e-3;
+/// The simulator's speed servo force limit at the full-scale sprocket (170 N·m / 0.15 m)
+/// plus one per mille of torque actual \[N\].
+const SERVO_FORCE_LIMIT_N: f64 = 170.0 / 0.15 + 1.0;
 
 fn log_records(path: &std::path::Path) -> Vec<LogRecord> {
     std::fs::read_to_string(path)
@@ -57,13 +65,31 @@ fn loopback_drive_records_the_run_and_a_replayable_traffic_log() {
         }
     );
     assert_eq!(t.meta.scenario, "constant");
+    // The scenario's sprocket speeds made the gateway command velocity, and the
+    // recording's configuration says so.
+    assert!(
+        t.meta
+            .config
+            .as_deref()
+            .is_some_and(|c| c.contains("command = \"velocity\"")),
+        "{:?}",
+        t.meta.config
+    );
     // 1.5 s at 200 Hz, allowing a few cycles lost to scheduling.
     assert!(t.len() >= 250, "{} samples", t.len());
     let last = t.samples.last().unwrap();
     assert!(last.t.0 > 1.4 && last.t.0 < 1.5 + 1e-9, "{}", last.t.0);
     assert!(last.state.vx.0 > 0.0, "the vehicle moves: {last:?}");
-    assert!((last.drive.left.0 - 50.0).abs() < 1.0, "{:?}", last.drive);
-    assert!((last.drive.right.0 - 80.0).abs() < 1.0, "{:?}", last.drive);
+    // 50 and 80 deg/s at the 0.15 m sprocket.
+    let tracks = last.tracks.expect("track telemetry");
+    assert!(
+        (tracks.left.belt_speed.0 - 0.1309).abs() < BELT_SPEED_TOL_MPS,
+        "{tracks:?}"
+    );
+    assert!(
+        (tracks.right.belt_speed.0 - 0.2094).abs() < BELT_SPEED_TOL_MPS,
+        "{tracks:?}"
+    );
     let frames = log_records(&log);
     let ids: Vec<u32> = frames.iter().map(|r| r.frame.id()).collect();
     // Every sample is the feedback to one SYNC (a count, not a wall-clock rate, so a
@@ -75,6 +101,13 @@ fn loopback_drive_records_the_run_and_a_replayable_traffic_log() {
     ] {
         assert!(ids.contains(&id), "frame {id:#x} in the log");
     }
+    // Velocity-mode RPDO1: controlword + target velocity, 6 bytes.
+    assert!(
+        frames
+            .iter()
+            .filter(|r| r.frame.id() == 0x201)
+            .all(|r| r.frame.len() == 6)
+    );
     let nmt: Vec<_> = frames
         .iter()
         .filter(|r| r.frame.id() == 0 && r.frame.kind() == FrameKind::Data)
@@ -115,6 +148,148 @@ fn assert_run(r: &Run, code: i32, parts: &[&str]) {
     for p in parts {
         assert!(r.stdout.contains(p), "no {p:?} in:\n{}", r.stdout);
     }
+}
+
+#[test]
+fn loopback_variable_scenario_holds_the_commanded_sprocket_speeds_and_spirals() {
+    let (r, rec, _dir) = loopback_drive(&["--scenario", "variable", "--duration", "3"]);
+    assert_run(
+        &r,
+        0,
+        &[
+            "drive: stop-reason=completed",
+            "drive: stop: drive 1: zero velocity sent",
+        ],
+    );
+    let t = Trajectory::read(&rec).expect("the recording reads back");
+    assert!(t.len() >= 500, "{} samples", t.len());
+    let s = Scenario::named("variable").expect("the variable scenario");
+    assert!(s.config.drive.unit.is_speed());
+    // After the 0.01 s start step (and the servo's first acceleration), every sample's
+    // belt speeds are the commanded ones, through the ramp.
+    let mut checked = 0;
+    for x in t.samples.iter().filter(|x| x.t.0 >= 0.2) {
+        let tracks = x.tracks.expect("track telemetry");
+        let want_l = s.config.belt_speed(s.left.eval(x.t.0)).0;
+        let want_r = s.config.belt_speed(s.right.eval(x.t.0)).0;
+        assert!(
+            (tracks.left.belt_speed.0 - want_l).abs() < BELT_SPEED_TOL_MPS,
+            "t {}: left {} vs {want_l}",
+            x.t.0,
+            tracks.left.belt_speed.0
+        );
+        assert!(
+            (tracks.right.belt_speed.0 - want_r).abs() < BELT_SPEED_TOL_MPS,
+            "t {}: right {} vs {want_r}",
+            x.t.0,
+            tracks.right.belt_speed.0
+        );
+        // The recorded drive is the servo force the drives reported (torque actual).
+        for f in [x.drive.left.0, x.drive.right.0] {
+            assert!(f.is_finite() && f.abs() <= SERVO_FORCE_LIMIT_N, "{x:?}");
+        }
+        checked += 1;
+    }
+    assert!(checked >= 400, "{checked} samples checked");
+    assert!(
+        t.samples.iter().any(|x| x.drive.right.0.abs() > 10.0),
+        "forces are recorded, not zeros"
+    );
+    // The spiral turns: the heading grows over every half second (outer right track
+    // faster), and the vehicle moves forward.
+    let heading_at = |tt: f64| {
+        t.samples
+            .iter()
+            .find(|x| x.t.0 >= tt)
+            .map(|x| x.state.theta.0)
+            .expect("a sample")
+    };
+    let headings: Vec<f64> = [0.5, 1.0, 1.5, 2.0, 2.5, 2.95].map(heading_at).to_vec();
+    assert!(
+        headings.windows(2).all(|w| w[1] > w[0]),
+        "heading grows: {headings:?}"
+    );
+    assert!(headings[5] > 0.2, "turned {} rad in 3 s", headings[5]);
+    let last = t.samples.last().unwrap();
+    assert!(last.state.x.0 > 0.3 && last.state.y.0 > 0.0, "{last:?}");
+}
+
+#[test]
+fn loopback_custom_forces_with_unit_force_run_in_torque_mode() {
+    let (r, rec, _dir) = loopback_drive(&[
+        "--left",
+        "STEP(Time,0,0,0.01,50)",
+        "--right",
+        "STEP(Time,0,0,0.01,80)",
+        "--unit",
+        "force",
+        "--duration",
+        "1",
+    ]);
+    assert_run(
+        &r,
+        0,
+        &[
+            "drive: stop-reason=completed",
+            "drive: stop: drive 1: zero torque sent",
+        ],
+    );
+    let t = Trajectory::read(&rec).expect("the recording reads back");
+    let last = t.samples.last().unwrap();
+    // The forces sent, back from the per-mille values.
+    assert!((last.drive.left.0 - 50.0).abs() < 1.0, "{:?}", last.drive);
+    assert!((last.drive.right.0 - 80.0).abs() < 1.0, "{:?}", last.drive);
+    assert!(last.state.vx.0 > 0.0, "the vehicle moves: {last:?}");
+}
+
+#[test]
+fn a_config_that_sets_the_other_command_mode_is_a_clear_error() {
+    let dir = tempdir();
+    let cfg = dir.path().join("torque.toml");
+    let text = std::fs::read_to_string(crate::common::repo_path("configs/can/vehicle.toml"))
+        .expect("the shipped config")
+        .replace("[drive]\n", "[drive]\ncommand = \"torque\"\n");
+    std::fs::write(&cfg, text).expect("write the config");
+    let rec = dir.path().join("x.msgpack");
+    let r = crate::common::fails_in(
+        dir.path(),
+        &[
+            "drive",
+            "--bus",
+            "loopback",
+            "--config",
+            s(&cfg),
+            "--scenario",
+            "variable",
+            "--record",
+            s(&rec),
+        ],
+    );
+    assert_eq!(r.code, Some(1), "{}", r.stderr);
+    for part in [
+        "drive.command = \"torque\"",
+        "scenario variable reads its drive values as sprocket speeds",
+        "velocity mode",
+    ] {
+        assert!(r.stderr.contains(part), "no {part:?} in {}", r.stderr);
+    }
+    assert!(!rec.exists(), "nothing recorded");
+    // --unit belongs to --left/--right; with a scenario it is a usage error.
+    let r = crate::common::run_in(
+        dir.path(),
+        &[
+            "drive",
+            "--bus",
+            "loopback",
+            "--scenario",
+            "variable",
+            "--unit",
+            "force",
+            "--record",
+            s(&rec),
+        ],
+    );
+    assert_eq!(r.code, Some(2), "{}", r.stderr);
 }
 
 #[test]

@@ -12,7 +12,7 @@ use std::time::Duration;
 use criterion::{Criterion, criterion_group, criterion_main};
 use dslv_can::{
     CanBus, CanError, DriveCommand, DriveStatus, Frame, Gateway, GatewayConfig, LoopbackHub,
-    Message, Phase, Plant, PlantReading, TrackMotion, VehicleEmulator,
+    Message, Phase, Plant, PlantCommand, PlantReading, TrackMotion, VehicleEmulator,
 };
 use dslv_types::{DriveForces, Newtons, Radians, RadiansPerSecond, Seconds};
 
@@ -21,7 +21,10 @@ struct Spin {
 }
 
 impl Plant for Spin {
-    fn step(&mut self, f: DriveForces, dt: Seconds) -> Result<PlantReading, CanError> {
+    fn step(&mut self, c: PlantCommand, dt: Seconds) -> Result<PlantReading, CanError> {
+        let PlantCommand::Forces(f) = c else {
+            return Err(CanError::Plant("the bench drives torque".into()));
+        };
         self.angle += f.left.0 * 1e-4 * dt.0;
         let m = TrackMotion {
             angle: Radians(self.angle),
@@ -30,6 +33,7 @@ impl Plant for Spin {
         Ok(PlantReading {
             left: m,
             right: m,
+            forces: f,
             ..PlantReading::default()
         })
     }

@@ -653,6 +653,42 @@ impl DriveCommand {
     }
 }
 
+/// RPDO1 of a drive in velocity mode (cyclic synchronous velocity, mode 9) as the gateway
+/// maps it: controlword U16 + target velocity I32 (0x60FF), 6 bytes.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct VelocityCommand {
+    /// Controlword (0x6040).
+    pub controlword: u16,
+    /// Target velocity (0x60FF), in the unit of velocity actual 0x606C (0x60A9).
+    pub target_velocity: i32,
+}
+
+impl VelocityCommand {
+    /// The RPDO1 frame to `node`.
+    pub fn encode(&self, node: NodeId) -> Frame {
+        let mut d = [0u8; 6];
+        d[..2].copy_from_slice(&self.controlword.to_le_bytes());
+        d[2..].copy_from_slice(&self.target_velocity.to_le_bytes());
+        frame(COB_RPDO[0] + u32::from(node.get()), &d)
+    }
+
+    /// Decode an RPDO1 payload of 6 bytes.
+    pub fn decode(f: &Frame) -> Result<Self, CanError> {
+        let d = f.data();
+        if d.len() != 6 {
+            return Err(malformed(
+                "RPDO1 (controlword, target velocity)",
+                f,
+                "6 bytes expected",
+            ));
+        }
+        Ok(Self {
+            controlword: u16::from_le_bytes([d[0], d[1]]),
+            target_velocity: i32::from_le_bytes([d[2], d[3], d[4], d[5]]),
+        })
+    }
+}
+
 /// TPDO1 of a drive: statusword U16 + torque actual I16.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct DriveStatus {
@@ -932,6 +968,9 @@ mod tests {
         fn pdo_payloads_round_trip(node in node(), cw in any::<u16>(), tq in any::<i16>(), p in any::<i32>(), v in any::<i32>()) {
             let c = DriveCommand { controlword: cw, target_torque: tq };
             prop_assert_eq!(DriveCommand::decode(&c.encode(node)).unwrap(), c);
+            let c = VelocityCommand { controlword: cw, target_velocity: v };
+            prop_assert_eq!(VelocityCommand::decode(&c.encode(node)).unwrap(), c);
+            prop_assert!(DriveCommand::decode(&c.encode(node)).is_err(), "6 bytes are not a torque command");
             let s = DriveStatus { statusword: cw, torque_actual: tq };
             prop_assert_eq!(DriveStatus::decode(&s.encode(node)).unwrap(), s);
             let m = DriveMotion { position: p, velocity: v };
@@ -951,6 +990,7 @@ mod tests {
             let _ = SdoRequest::decode(&f);
             let _ = SdoReply::decode(&f);
             let _ = DriveCommand::decode(&f);
+            let _ = VelocityCommand::decode(&f);
             let _ = DriveStatus::decode(&f);
             let _ = DriveMotion::decode(&f);
             let _ = NavRaw::default().merge((id % 5) as u8, &f);

@@ -30,6 +30,43 @@ impl TorqueMode {
     }
 }
 
+/// What the gateway commands the drives: track force as motor torque, or belt speed as
+/// motor speed (`drive.command`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum CommandMode {
+    /// Torque: the profile gives track forces; mode 10 or 4 by `drive.torque_mode`,
+    /// RPDO1 = controlword + target torque 0x6071.
+    Torque,
+    /// Velocity: the profile gives belt speeds; cyclic synchronous velocity (mode 9),
+    /// RPDO1 = controlword + target velocity 0x60FF, held by the drives' own speed loop.
+    Velocity,
+}
+
+impl CommandMode {
+    /// `torque` or `velocity`, as in the config file.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Torque => "torque",
+            Self::Velocity => "velocity",
+        }
+    }
+
+    /// What a profile of this mode gives: `track forces` or `belt speeds`.
+    pub fn quantity(self) -> &'static str {
+        match self {
+            Self::Torque => "track forces",
+            Self::Velocity => "belt speeds",
+        }
+    }
+}
+
+impl std::fmt::Display for CommandMode {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
 /// What a drive does when it loses the gateway (object 0x6007).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
@@ -126,8 +163,14 @@ pub struct TimingConfig {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct DriveConfig {
-    /// Torque mode.
+    /// Torque mode (used when commanding torque).
     pub torque_mode: TorqueMode,
+    /// What the gateway commands: `torque` or `velocity` (cyclic synchronous velocity).
+    /// Optional; omitted, the drive profile decides (track forces: torque, belt speeds:
+    /// velocity). Set, a profile of the other kind is a setup error
+    /// ([`CanError::ProfileMismatch`]).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub command: Option<CommandMode>,
     /// Gear reduction, motor turns per sprocket turn (160 for 1:160).
     pub gear_ratio: f64,
     /// Sprocket pitch radius \[m\].
@@ -138,8 +181,13 @@ pub struct DriveConfig {
     pub encoder_increments_per_rev: u32,
     /// Drive-side torque limit, written to 0x6072 \[per mille of rated torque\].
     pub torque_limit_permille: u16,
-    /// Gateway-side limit on the commanded track force \[N\].
+    /// Gateway-side limit on the commanded track force \[N\] (torque mode).
     pub max_track_force_n: f64,
+    /// Gateway-side limit on the commanded belt speed \[m/s\] (velocity mode); the
+    /// gateway clamps the commanded speed to ± this. Optional, default 0.45 (the
+    /// full-scale vehicle's value).
+    #[serde(default = "default_max_belt_speed_mps")]
+    pub max_belt_speed_mps: f64,
     /// What a drive does when the gateway's heartbeat disappears (0x6007).
     pub connection_loss: ConnectionLossAction,
     /// Mirror-mounted motor on the left: negate torque and feedback.
@@ -155,6 +203,23 @@ pub struct DriveConfig {
 
 fn default_velocity_unit_rpm() -> f64 {
     1.0
+}
+
+/// Default belt speed limit of the full-scale vehicle \[m/s\]: 4580 rpm at the motor
+/// through 1:160 and the 0.15 m sprocket, 1.5 times the 450 W motor's rated 3000 rpm (a
+/// design value; the seed paper gives no motor speed). The seed's fastest command, the
+/// variable scenario's 130 deg/s outer sprocket (0.340 m/s), is below it.
+pub const DEFAULT_MAX_BELT_SPEED_MPS: f64 = 0.45;
+
+fn default_max_belt_speed_mps() -> f64 {
+    DEFAULT_MAX_BELT_SPEED_MPS
+}
+
+impl DriveConfig {
+    /// The command mode: `drive.command`, or torque when it is not set.
+    pub fn command_mode(&self) -> CommandMode {
+        self.command.unwrap_or(CommandMode::Torque)
+    }
 }
 
 /// 0x60A9 "SI unit velocity" for rpm: prefix 10^0, revolutions (0xB4) per minute (0x47).
@@ -263,12 +328,14 @@ impl Default for GatewayConfig {
             },
             drive: DriveConfig {
                 torque_mode: TorqueMode::CyclicSynchronous,
+                command: None,
                 gear_ratio: 160.0,
                 sprocket_radius_m: 0.15,
                 efficiency: 0.6,
                 encoder_increments_per_rev: 4096,
                 torque_limit_permille: 2000,
                 max_track_force_n: 1800.0,
+                max_belt_speed_mps: DEFAULT_MAX_BELT_SPEED_MPS,
                 connection_loss: ConnectionLossAction::QuickStop,
                 invert_left: false,
                 invert_right: false,
@@ -286,13 +353,15 @@ impl Default for GatewayConfig {
 
 impl GatewayConfig {
     /// The 2:1 scaled test prototype (`configs/can/prototype.toml`): half the sprocket
-    /// radius and track gauge, 170 N·m at the sprocket at most (seed paper section 4.3).
+    /// radius and track gauge, 170 N·m at the sprocket at most (seed paper section 4.3);
+    /// the same motor speed limit as the full-scale vehicle, so half its belt speed.
     pub fn prototype() -> Self {
         let full = Self::default();
         Self {
             drive: DriveConfig {
                 sprocket_radius_m: 0.075,
                 max_track_force_n: 2200.0,
+                max_belt_speed_mps: DEFAULT_MAX_BELT_SPEED_MPS / 2.0,
                 ..full.drive
             },
             vehicle: VehicleConfig {
@@ -467,6 +536,19 @@ impl GatewayConfig {
         if !pos(d.max_track_force_n) {
             return bad("drive.max_track_force_n", "must be positive and finite");
         }
+        if !pos(d.max_belt_speed_mps) {
+            return bad("drive.max_belt_speed_mps", "must be positive and finite");
+        }
+        // The limit as motor speed must fit target velocity 0x60FF (INTEGER32) in the
+        // configured unit (a finer unit read from 0x60A9 saturates, counted as clamped).
+        let max_motor_rpm = d.max_belt_speed_mps / d.sprocket_radius_m * d.gear_ratio * 60.0
+            / std::f64::consts::TAU;
+        if max_motor_rpm / d.velocity_unit_rpm > f64::from(i32::MAX) {
+            return bad(
+                "drive.max_belt_speed_mps",
+                "as motor speed in drive.velocity_unit_rpm it exceeds INTEGER32",
+            );
+        }
         if !pos(self.vehicle.track_gauge_m) {
             return bad("vehicle.track_gauge_m", "must be positive and finite");
         }
@@ -514,14 +596,20 @@ impl GatewayConfig {
         self.nodes.navigation.map(|n| self.node(n))
     }
 
-    /// Bits per control cycle on the bus (SYNC, two RPDOs, four drive TPDOs and three
+    /// Bits per control cycle on the bus (SYNC, two RPDOs (4 bytes for torque, 6 for
+    /// velocity), four drive TPDOs and three
     /// navigation TPDOs), with worst-case stuffing, and the bus load they make \[0..1\].
     pub fn bus_load(&self) -> f64 {
         // 47 bits of frame overhead + 8 per data byte, times 1.2 for worst-case stuffing
         // (reference: an 8-byte frame is 111 bits nominal, about 135 stuffed).
         let frame_bits = |bytes: u32| f64::from(47 + 8 * bytes) * 1.2;
+        // RPDO1: controlword + target torque (4 bytes) or + target velocity (6 bytes).
+        let rpdo = match self.drive.command_mode() {
+            CommandMode::Torque => 4,
+            CommandMode::Velocity => 6,
+        };
         let mut bits =
-            frame_bits(0) + 2.0 * frame_bits(4) + 2.0 * frame_bits(4) + 2.0 * frame_bits(8);
+            frame_bits(0) + 2.0 * frame_bits(rpdo) + 2.0 * frame_bits(4) + 2.0 * frame_bits(8);
         if self.nodes.navigation.is_some() {
             bits += 3.0 * frame_bits(8);
         }
@@ -629,6 +717,70 @@ mod tests {
         for bad in [0x00B5_4700, 0x00B4_4701, 0x04B4_4700, 0x00B4_4900] {
             assert!(velocity_unit_rpm(bad).is_err(), "{bad:#010x}");
         }
+    }
+
+    #[test]
+    fn the_command_mode_is_optional_and_spelled_torque_or_velocity() {
+        let base = GatewayConfig::default().to_toml();
+        assert!(!base.contains("command"), "unset is not written: {base}");
+        let c = GatewayConfig::from_toml(&base).unwrap();
+        assert_eq!(c.drive.command, None);
+        assert_eq!(c.drive.command_mode(), CommandMode::Torque);
+        for (text, want) in [
+            ("velocity", CommandMode::Velocity),
+            ("torque", CommandMode::Torque),
+        ] {
+            let t = base.replace("[drive]\n", &format!("[drive]\ncommand = \"{text}\"\n"));
+            let c = GatewayConfig::from_toml(&t).unwrap();
+            assert_eq!(c.drive.command, Some(want));
+            assert_eq!(GatewayConfig::from_toml(&c.to_toml()).unwrap(), c);
+        }
+        let t = base.replace("[drive]\n", "[drive]\ncommand = \"speed\"\n");
+        match GatewayConfig::from_toml(&t) {
+            Err(CanError::ConfigFile { reason, .. }) => {
+                assert!(
+                    reason.contains("speed") && reason.contains("velocity"),
+                    "{reason}"
+                )
+            }
+            other => panic!("{other:?}"),
+        }
+    }
+
+    #[test]
+    fn a_config_without_the_belt_speed_limit_gets_the_default() {
+        let text = GatewayConfig::default()
+            .to_toml()
+            .replace("max_belt_speed_mps = 0.45\n", "");
+        assert!(!text.contains("max_belt_speed_mps"));
+        let c = GatewayConfig::from_toml(&text).unwrap();
+        assert_eq!(c.drive.max_belt_speed_mps, DEFAULT_MAX_BELT_SPEED_MPS);
+    }
+
+    #[test]
+    fn a_bad_belt_speed_limit_is_named() {
+        for bad in [0.0, -0.1, f64::NAN, f64::INFINITY, 1e9] {
+            let mut c = GatewayConfig::default();
+            c.drive.max_belt_speed_mps = bad;
+            assert!(
+                matches!(
+                    c.validate(),
+                    Err(CanError::Config {
+                        field: "drive.max_belt_speed_mps",
+                        ..
+                    })
+                ),
+                "{bad}"
+            );
+        }
+    }
+
+    #[test]
+    fn a_velocity_rpdo_makes_more_bus_load() {
+        let mut c = GatewayConfig::default();
+        let torque = c.bus_load();
+        c.drive.command = Some(CommandMode::Velocity);
+        assert!(c.bus_load() > torque);
     }
 
     #[test]

@@ -4,13 +4,16 @@
 use std::f64::consts::TAU;
 use std::time::Duration;
 
-use dslv_types::{DriveForces, Newtons, Radians, RadiansPerSecond, Seconds, VehicleState};
+use dslv_types::{
+    DriveForces, MetresPerSecond, Newtons, Radians, RadiansPerSecond, Seconds, VehicleState,
+};
 
 use crate::canopen::{Emcy, Message, NavRaw, NmtCommand, NmtState, SdoReply, SdoRequest};
 use crate::cia402::Cia402State;
 use crate::config::{GatewayConfig, SI_UNIT_RPM, velocity_unit_rpm};
 use crate::error::{CanError, SdoAbortCode};
 use crate::frame::{CAN_ERR_BUSOFF, Frame, NodeId};
+use crate::gateway::{BeltSpeeds, MODE_CSV};
 use crate::od::{Access, DataType, ObjectDictionary, SdoServer};
 
 /// How long a drive stays in "quick stop active" before it switches off (quick stop
@@ -47,15 +50,32 @@ pub struct PlantReading {
     pub left: TrackMotion,
     /// The right sprocket.
     pub right: TrackMotion,
+    /// The track drive forces applied in the step \[N\]: the commanded ones under
+    /// [`PlantCommand::Forces`], the speed servos' under [`PlantCommand::BeltSpeeds`]
+    /// (which the emulated drives report as torque actual 0x6077 in velocity mode).
+    pub forces: DriveForces,
 }
 
-/// The vehicle's motion as a function of the two track drive forces.
+/// What the two drives make the tracks do in one plant step.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum PlantCommand {
+    /// Both drives in a torque mode (or idle, 0 N): these track forces.
+    Forces(DriveForces),
+    /// Both drives in velocity mode: the drives' speed loops hold these belt speeds (a
+    /// drive that is not enabled holds 0: the plant cannot mix a free belt with a held
+    /// one).
+    BeltSpeeds(BeltSpeeds),
+}
+
+/// The vehicle's motion as a function of what the two track drives do: forces (torque
+/// modes) or belt speeds held by the drives' speed loops (velocity mode).
 ///
-/// The `dslv` binary implements it over `dslv_sim::Simulator`; tests use a small
-/// first-order model.
+/// The `dslv` binary implements it over `dslv_sim::Simulator` (`step` and
+/// `step_speeds`); tests use a small first-order model.
 pub trait Plant: Send {
-    /// Advance by `dt` with `forces` applied; errors become [`CanError::Plant`].
-    fn step(&mut self, forces: DriveForces, dt: Seconds) -> Result<PlantReading, CanError>;
+    /// Advance by `dt` under `command`; errors become [`CanError::Plant`]. The reading's
+    /// `forces` are the forces applied.
+    fn step(&mut self, command: PlantCommand, dt: Seconds) -> Result<PlantReading, CanError>;
 }
 
 /// Which track.
@@ -237,7 +257,7 @@ fn drive_guard(od: &ObjectDictionary, index: u16, sub: u8, v: i64) -> Result<(),
             }
         }
     }
-    if index == 0x6060 && !matches!(v, 0 | 4 | 10) {
+    if index == 0x6060 && !matches!(v, 0 | 4 | 9 | 10) {
         return Err(SdoAbortCode::RANGE);
     }
     Ok(())
@@ -304,6 +324,7 @@ fn drive_dictionary(node: NodeId, rated_mnm: u32, si_unit_velocity: u32) -> Obje
     od.add_ranged(0x6072, 0, U16, Rw, 1000, 0, 32767);
     od.add(0x6076, 0, U32, Ro, i64::from(rated_mnm));
     od.add(0x6077, 0, I16, Ro, 0);
+    od.add(0x60FF, 0, I32, Rw, 0);
     if si_unit_velocity != 0 {
         od.add(0x60A9, 0, U32, Ro, i64::from(si_unit_velocity));
     }
@@ -319,6 +340,7 @@ fn drive_dictionary(node: NodeId, rated_mnm: u32, si_unit_velocity: u32) -> Obje
         (0x6077, 0),
         (0x6060, 0),
         (0x6061, 0),
+        (0x60FF, 0),
     ] {
         od.set_mappable(i, s);
     }
@@ -349,6 +371,8 @@ pub struct DriveEmulator {
     stale: bool,
     sync_count: u32,
     next_tpdo_event: [Option<Duration>; 4],
+    /// Torque the speed loop applies in velocity mode \[‰\], from the plant.
+    loop_torque: i16,
 }
 
 impl DriveEmulator {
@@ -377,6 +401,7 @@ impl DriveEmulator {
             stale: false,
             sync_count: 0,
             next_tpdo_event: [None; 4],
+            loop_torque: 0,
         }
     }
 
@@ -474,6 +499,8 @@ impl DriveEmulator {
         }
         self.state = s;
         self.od.set(0x6041, 0, i64::from(s.statusword().0));
+        // A drive that leaves operation enabled stops producing torque at once.
+        self.update_torque_actual();
     }
 
     fn fault(&mut self, now: Duration, code: u16, register: u8, out: &mut Vec<Frame>) {
@@ -566,9 +593,36 @@ impl DriveEmulator {
         }
     }
 
+    /// The mode of operation (0x6061): 4 profile torque, 9 cyclic synchronous velocity,
+    /// 10 cyclic synchronous torque, 0 none yet.
+    pub fn mode(&self) -> i8 {
+        self.od.get(0x6061, 0) as i8
+    }
+
+    /// The velocity the speed loop holds now \[units of 0x606C\] in velocity mode (9)
+    /// with NMT operational: target velocity 0x60FF in "operation enabled", 0 in "quick
+    /// stop active" (the quick stop brakes to standstill); `None` in any other mode or
+    /// state (no speed loop running).
+    pub fn applied_velocity(&self) -> Option<i32> {
+        if self.nmt != NmtState::Operational || self.od.get(0x6060, 0) != i64::from(MODE_CSV) {
+            return None;
+        }
+        match self.state {
+            Cia402State::OperationEnabled => Some(self.od.get(0x60FF, 0) as i32),
+            Cia402State::QuickStopActive => Some(0),
+            _ => None,
+        }
+    }
+
+    /// Set the torque the speed loop applies in velocity mode \[‰\] (from the plant's
+    /// servo force); reported as torque actual 0x6077 while the loop runs.
+    pub fn set_loop_torque(&mut self, permille: i16) {
+        self.loop_torque = permille;
+    }
+
     /// The torque the motor produces now \[per mille of rated torque\]: the target torque
     /// limited by 0x6072 in "operation enabled" with a torque mode and NMT operational;
-    /// zero otherwise.
+    /// zero otherwise (also in velocity mode: see [`DriveEmulator::applied_velocity`]).
     pub fn applied_torque(&self) -> i16 {
         let mode = self.od.get(0x6060, 0);
         if self.state != Cia402State::OperationEnabled
@@ -664,7 +718,11 @@ impl DriveEmulator {
     }
 
     fn update_torque_actual(&mut self) {
-        let t = self.applied_torque();
+        let t = if self.applied_velocity().is_some() {
+            self.loop_torque
+        } else {
+            self.applied_torque()
+        };
         self.od.set(0x6077, 0, i64::from(t));
     }
 
@@ -1144,26 +1202,77 @@ impl<P: Plant> VehicleEmulator<P> {
         (position, (rpm / self.rpm_per_unit).round() as i32)
     }
 
+    /// Track force [N] as motor torque [‰ of the rated torque], the inverse of
+    /// [`VehicleEmulator::force`], saturating at INTEGER16.
+    fn permille(&self, force: f64, invert: bool) -> i16 {
+        let d = &self.cfg.drive;
+        let motor_nm = force * d.sprocket_radius_m / (d.gear_ratio * d.efficiency);
+        let pm = motor_nm / (f64::from(self.cfg.emulator.rated_torque_mnm) / 1000.0) * 1000.0;
+        let pm = if invert { -pm } else { pm };
+        pm.round() as i16
+    }
+
+    /// Target velocity [units of 0x606C] as belt speed [m/s].
+    fn belt_speed(&self, units: i32, invert: bool) -> f64 {
+        let d = &self.cfg.drive;
+        let motor_rpm = f64::from(units) * self.rpm_per_unit;
+        let v = motor_rpm * TAU / 60.0 / d.gear_ratio * d.sprocket_radius_m;
+        if invert { -v } else { v }
+    }
+
     fn publish_motion(&mut self) {
         let (lp, lv) = self.encoder(&self.reading.left, self.cfg.drive.invert_left);
         let (rp, rv) = self.encoder(&self.reading.right, self.cfg.drive.invert_right);
         self.left.set_motion(lp, lv);
         self.right.set_motion(rp, rv);
+        let lt = self.permille(self.reading.forces.left.0, self.cfg.drive.invert_left);
+        let rt = self.permille(self.reading.forces.right.0, self.cfg.drive.invert_right);
+        self.left.set_loop_torque(lt);
+        self.right.set_loop_torque(rt);
     }
 
-    /// Advance the plant to `now` in fixed steps with the torques applied now.
+    /// What the two drives do to the plant now: forces from drives in a torque mode (0 N
+    /// from an idle drive), belt speeds when a drive runs its speed loop (an idle drive
+    /// then holds its belt at 0). A drive in a torque mode with the other in velocity
+    /// mode is an error: a vehicle model steps both tracks one way.
+    fn plant_command(&self) -> Result<PlantCommand, String> {
+        let (li, ri) = (self.cfg.drive.invert_left, self.cfg.drive.invert_right);
+        let (lv, rv) = (self.left.applied_velocity(), self.right.applied_velocity());
+        let torque_mode = |d: &DriveEmulator| {
+            d.state() == Cia402State::OperationEnabled
+                && d.nmt() == NmtState::Operational
+                && matches!(d.mode(), 4 | 10)
+        };
+        if lv.is_some() || rv.is_some() {
+            for (d, side) in [(&self.left, Side::Left), (&self.right, Side::Right)] {
+                if torque_mode(d) {
+                    return Err(format!(
+                        "the {} drive (node {}) runs torque mode {} while the other runs velocity mode 9: the tracks cannot be stepped together",
+                        side.name(),
+                        d.node(),
+                        d.mode()
+                    ));
+                }
+            }
+            return Ok(PlantCommand::BeltSpeeds(BeltSpeeds {
+                left: MetresPerSecond(self.belt_speed(lv.unwrap_or(0), li)),
+                right: MetresPerSecond(self.belt_speed(rv.unwrap_or(0), ri)),
+            }));
+        }
+        Ok(PlantCommand::Forces(DriveForces {
+            left: Newtons(self.force(self.left.applied_torque(), li)),
+            right: Newtons(self.force(self.right.applied_torque(), ri)),
+        }))
+    }
+
+    /// Advance the plant to `now` in fixed steps with the commands applied now.
     fn advance_plant(&mut self, now: Duration, out: &mut Vec<Frame>) {
         while !self.plant_failed && self.plant_time + self.plant_step <= now {
-            let forces = DriveForces {
-                left: Newtons(self.force(self.left.applied_torque(), self.cfg.drive.invert_left)),
-                right: Newtons(
-                    self.force(self.right.applied_torque(), self.cfg.drive.invert_right),
-                ),
-            };
-            match self
-                .plant
-                .step(forces, Seconds(self.plant_step.as_secs_f64()))
-            {
+            let result = self
+                .plant_command()
+                .map_err(CanError::Plant)
+                .and_then(|c| self.plant.step(c, Seconds(self.plant_step.as_secs_f64())));
+            match result {
                 Ok(r) => self.reading = r,
                 Err(e) => {
                     tracing::error!("plant failed, faulting both drives: {e}");
@@ -1369,5 +1478,114 @@ mod tests {
         sdo(&mut d, write(0x6040, 0, 0x00, 2));
         sdo(&mut d, write(0x6040, 0, 0x80, 2));
         assert_eq!(d.state(), Cia402State::SwitchOnDisabled);
+    }
+
+    /// A plant that echoes forces and holds commanded speeds exactly.
+    struct Ideal;
+
+    impl Plant for Ideal {
+        fn step(&mut self, c: PlantCommand, _dt: Seconds) -> Result<PlantReading, CanError> {
+            let forces = match c {
+                PlantCommand::Forces(f) => f,
+                PlantCommand::BeltSpeeds(_) => DriveForces {
+                    left: Newtons(100.0),
+                    right: Newtons(-100.0),
+                },
+            };
+            Ok(PlantReading {
+                forces,
+                ..PlantReading::default()
+            })
+        }
+    }
+
+    /// Boot the vehicle, set each drive's 0x6060 by SDO, NMT start and enable both by
+    /// SDO controlwords; returns the frames the vehicle sent at 2 ms.
+    fn enable_in_modes(modes: [u32; 2]) -> (VehicleEmulator<Ideal>, Vec<Frame>) {
+        let cfg = GatewayConfig::default();
+        let mut v = VehicleEmulator::new(&cfg, Ideal, &[]).unwrap();
+        let mut out = Vec::new();
+        v.boot(Duration::ZERO, &mut out);
+        let t = Duration::from_millis(1);
+        let send = |v: &mut VehicleEmulator<Ideal>, m: Message| {
+            let mut o = Vec::new();
+            v.handle(t, &m.encode(), &mut o);
+        };
+        send(
+            &mut v,
+            Message::Nmt {
+                command: NmtCommand::Start,
+                node: None,
+            },
+        );
+        for (n, mode) in [1u32, 2].into_iter().zip(modes) {
+            let node = NodeId::new(n).unwrap();
+            send(&mut v, Message::SdoRequest(node, write(0x6060, 0, mode, 1)));
+            for cw in [6u32, 7, 15] {
+                send(&mut v, Message::SdoRequest(node, write(0x6040, 0, cw, 2)));
+            }
+        }
+        let mut out = Vec::new();
+        v.poll(Duration::from_millis(2), &mut out);
+        (v, out)
+    }
+
+    #[test]
+    fn drives_in_velocity_and_torque_mode_at_once_are_a_plant_error_not_a_panic() {
+        let (v, out) = enable_in_modes([9, 10]);
+        let emcy: Vec<String> = out
+            .iter()
+            .filter(|f| (0x081..=0x082).contains(&f.id()))
+            .map(Frame::to_candump)
+            .collect();
+        assert_eq!(emcy, ["081#00FF010000000000", "082#00FF010000000000"]);
+        for side in [Side::Left, Side::Right] {
+            assert_eq!(v.drive(side).state(), Cia402State::Fault);
+        }
+    }
+
+    #[test]
+    fn velocity_mode_drives_the_plant_by_speed_and_report_its_force_as_torque_actual() {
+        let (mut v, out) = enable_in_modes([9, 9]);
+        assert!(
+            out.iter().all(|f| f.id() & 0x780 != 0x080),
+            "no EMCY: {out:?}"
+        );
+        for side in [Side::Left, Side::Right] {
+            assert_eq!(v.drive(side).state(), Cia402State::OperationEnabled);
+            assert_eq!(v.drive(side).mode(), 9);
+            assert_eq!(v.drive(side).applied_velocity(), Some(0));
+        }
+        // 0x60FF is writable like the other targets, 32 bits.
+        let node = NodeId::new(1).unwrap();
+        let mut o = Vec::new();
+        let req = write(0x60FF, 0, 204, 2);
+        v.handle(
+            Duration::from_millis(3),
+            &Message::SdoRequest(node, req).encode(),
+            &mut o,
+        );
+        assert!(
+            o.iter().any(|f| f.data()[0] == 0x80),
+            "2 bytes for I32 aborts: {o:?}"
+        );
+        let mut o = Vec::new();
+        let req = write(0x60FF, 0, 204, 4);
+        v.handle(
+            Duration::from_millis(3),
+            &Message::SdoRequest(node, req).encode(),
+            &mut o,
+        );
+        assert_eq!(v.drive(Side::Left).applied_velocity(), Some(204));
+        // A SYNC samples the plant's servo force as torque actual: 100 N through the
+        // drive train is 100 · 0.15 / (160 · 0.6) / 1.43 N·m = 109 ‰.
+        let mut o = Vec::new();
+        v.handle(
+            Duration::from_millis(5),
+            &Message::Sync { counter: None }.encode(),
+            &mut o,
+        );
+        assert_eq!(v.drive(Side::Left).dictionary().get(0x6077, 0), 109);
+        assert_eq!(v.drive(Side::Right).dictionary().get(0x6077, 0), -109);
     }
 }

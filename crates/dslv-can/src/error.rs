@@ -106,6 +106,20 @@ pub enum CanError {
         /// Why it is rejected.
         reason: String,
     },
+    /// The drive profile gives the other quantity than `drive.command` says the gateway
+    /// commands (track forces in velocity mode or belt speeds in torque mode). Never
+    /// converted silently.
+    #[error(
+        "the drive profile gives {} ({profile} mode) but drive.command = \"{config}\" commands {}",
+        profile.quantity(),
+        config.quantity()
+    )]
+    ProfileMismatch {
+        /// The profile's kind.
+        profile: crate::config::CommandMode,
+        /// The configured command mode.
+        config: crate::config::CommandMode,
+    },
     /// A configuration file that cannot be read or parsed.
     #[error("config {path}: {reason}")]
     ConfigFile {

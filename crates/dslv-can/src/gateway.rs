@@ -13,9 +13,10 @@ use dslv_types::{
 
 use crate::canopen::{
     DriveCommand, DriveMotion, DriveStatus, Emcy, Message, NavRaw, NmtCommand, NmtState,
+    VelocityCommand,
 };
 use crate::cia402::{Cia402State, Goal, Sequencer, StatusWord};
-use crate::config::{GatewayConfig, TorqueMode, velocity_unit_rpm};
+use crate::config::{CommandMode, GatewayConfig, TorqueMode, velocity_unit_rpm};
 use crate::error::{CanError, SdoAbortCode};
 use crate::frame::{Frame, NodeId};
 use crate::sdo::{SdoClient, SdoDone, SdoOp};
@@ -27,35 +28,122 @@ pub const MAX_FAULT_RESETS: u32 = 3;
 pub const BOOT_SETTLE: Duration = Duration::from_millis(20);
 /// Most times one drive's configuration restarts because it booted again.
 pub const MAX_CONFIG_RESTARTS: u32 = 3;
+/// 0x6060 value of cyclic synchronous velocity.
+pub const MODE_CSV: i8 = 9;
 /// CiA 402 device profile number in the low 16 bits of 0x1000.
 const PROFILE_402: u32 = 402;
 
-/// The track drive forces as a function of time since the drives were enabled.
-pub trait DriveProfile: Send {
-    /// The forces at `t`.
-    fn forces(&mut self, t: Seconds) -> DriveForces;
+/// The two belt speeds a velocity-mode profile commands \[m/s\] (positive = forward).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct BeltSpeeds {
+    /// Left belt speed.
+    pub left: MetresPerSecond,
+    /// Right belt speed.
+    pub right: MetresPerSecond,
 }
 
-impl<F: FnMut(Seconds) -> DriveForces + Send> DriveProfile for F {
-    fn forces(&mut self, t: Seconds) -> DriveForces {
-        self(t)
+/// What a drive profile gives for one instant: track forces (torque mode) or belt speeds
+/// (velocity mode).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Setpoint {
+    /// Track drive forces \[N\], sent as target torques.
+    Forces(DriveForces),
+    /// Belt speeds \[m/s\], sent as target velocities.
+    BeltSpeeds(BeltSpeeds),
+}
+
+impl Setpoint {
+    /// The command mode this setpoint needs.
+    pub fn mode(&self) -> CommandMode {
+        match self {
+            Self::Forces(_) => CommandMode::Torque,
+            Self::BeltSpeeds(_) => CommandMode::Velocity,
+        }
     }
 }
 
-/// Left and right drive expressions (RecurDyn syntax), in newtons of track force.
+/// The drives' setpoints as a function of time since the drives were enabled.
+///
+/// A closure `t -> DriveForces` is a torque-mode profile; wrap a closure
+/// `t -> BeltSpeeds` in [`BeltSpeedProfile`] for velocity mode. The gateway refuses a
+/// profile whose [`DriveProfile::mode`] differs from a set `drive.command`
+/// ([`CanError::ProfileMismatch`]), and stops with an error if a profile returns a
+/// setpoint of the other kind during the run.
+pub trait DriveProfile: Send {
+    /// What the profile gives: track forces (torque) or belt speeds (velocity).
+    fn mode(&self) -> CommandMode;
+    /// The setpoint at `t`.
+    fn setpoint(&mut self, t: Seconds) -> Setpoint;
+}
+
+impl<F: FnMut(Seconds) -> DriveForces + Send> DriveProfile for F {
+    fn mode(&self) -> CommandMode {
+        CommandMode::Torque
+    }
+
+    fn setpoint(&mut self, t: Seconds) -> Setpoint {
+        Setpoint::Forces(self(t))
+    }
+}
+
+/// A velocity-mode profile from a closure `t -> BeltSpeeds`.
+pub struct BeltSpeedProfile<F>(pub F);
+
+impl<F: FnMut(Seconds) -> BeltSpeeds + Send> DriveProfile for BeltSpeedProfile<F> {
+    fn mode(&self) -> CommandMode {
+        CommandMode::Velocity
+    }
+
+    fn setpoint(&mut self, t: Seconds) -> Setpoint {
+        Setpoint::BeltSpeeds((self.0)(t))
+    }
+}
+
+/// How an [`ExprProfile`] reads its expressions' values.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum ExprReading {
+    /// Track force \[N\] (torque mode).
+    TrackForceN,
+    /// Sprocket speed \[deg/s\] (velocity mode): belt speed = value in rad/s ×
+    /// `sprocket_radius_m`.
+    SprocketSpeedDegps {
+        /// The sprocket pitch radius the speed is turned into belt speed with \[m\].
+        sprocket_radius_m: f64,
+    },
+}
+
+/// Left and right drive expressions (RecurDyn syntax), read by [`ExprReading`].
 #[derive(Clone, Debug)]
 pub struct ExprProfile {
-    /// Left track force \[N\].
+    /// Left track.
     pub left: DriveExpr,
-    /// Right track force \[N\].
+    /// Right track.
     pub right: DriveExpr,
+    /// What the values mean.
+    pub reading: ExprReading,
 }
 
 impl DriveProfile for ExprProfile {
-    fn forces(&mut self, t: Seconds) -> DriveForces {
-        DriveForces {
-            left: Newtons(self.left.eval(t.0)),
-            right: Newtons(self.right.eval(t.0)),
+    fn mode(&self) -> CommandMode {
+        match self.reading {
+            ExprReading::TrackForceN => CommandMode::Torque,
+            ExprReading::SprocketSpeedDegps { .. } => CommandMode::Velocity,
+        }
+    }
+
+    fn setpoint(&mut self, t: Seconds) -> Setpoint {
+        let (l, r) = (self.left.eval(t.0), self.right.eval(t.0));
+        match self.reading {
+            ExprReading::TrackForceN => Setpoint::Forces(DriveForces {
+                left: Newtons(l),
+                right: Newtons(r),
+            }),
+            ExprReading::SprocketSpeedDegps { sprocket_radius_m } => {
+                Setpoint::BeltSpeeds(BeltSpeeds {
+                    left: MetresPerSecond(l.to_radians() * sprocket_radius_m),
+                    right: MetresPerSecond(r.to_radians() * sprocket_radius_m),
+                })
+            }
         }
     }
 }
@@ -239,8 +327,42 @@ pub enum Phase {
     Done,
 }
 
+/// What the gateway tells one drive each cycle: controlword and target (per mille of
+/// rated torque in torque mode, velocity units in velocity mode).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+struct Command {
+    controlword: u16,
+    target: i32,
+}
+
+impl Command {
+    fn new(controlword: u16) -> Self {
+        Self {
+            controlword,
+            target: 0,
+        }
+    }
+
+    fn encode(self, node: NodeId, mode: CommandMode) -> Frame {
+        match mode {
+            CommandMode::Torque => DriveCommand {
+                controlword: self.controlword,
+                // Torque targets are computed as i16 (clamped to 0x6072).
+                target_torque: self.target.clamp(i32::from(i16::MIN), i32::from(i16::MAX)) as i16,
+            }
+            .encode(node),
+            CommandMode::Velocity => VelocityCommand {
+                controlword: self.controlword,
+                target_velocity: self.target,
+            }
+            .encode(node),
+        }
+    }
+}
+
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 enum StopStep {
+    /// Zero torque (torque mode) or zero velocity (velocity mode).
     ZeroTorque,
     QuickStop,
     Disable,
@@ -277,7 +399,7 @@ struct Drive {
     position_acc: i64,
     sequencer: Sequencer,
     state_since: (Cia402State, Duration),
-    command: DriveCommand,
+    command: Command,
     stop_confirmed: Vec<String>,
 }
 
@@ -308,10 +430,7 @@ impl Drive {
             position_acc: 0,
             sequencer: Sequencer::new(Goal::Enable),
             state_since: (Cia402State::Unknown, Duration::ZERO),
-            command: DriveCommand {
-                controlword: 0,
-                target_torque: 0,
-            },
+            command: Command::new(0),
             stop_confirmed: Vec::new(),
         }
     }
@@ -341,6 +460,7 @@ pub struct GatewayIo {
 /// The CANopen master for the two track drives (and the navigation node).
 pub struct Gateway {
     cfg: GatewayConfig,
+    mode: CommandMode,
     profile: Box<dyn DriveProfile>,
     duration: Option<Seconds>,
     drives: [Drive; 2],
@@ -366,7 +486,9 @@ pub struct Gateway {
     samples: u64,
     clamped: u64,
     missed: u64,
-    pending_sample: Option<(Seconds, DriveForces)>,
+    /// The sample of the last SYNC: its time and, in torque mode, the forces sent (in
+    /// velocity mode the forces come from the torque actual of that SYNC's feedback).
+    pending_sample: Option<(Seconds, Option<DriveForces>)>,
     estimate: VehicleState,
     last_estimate_t: Option<Seconds>,
     stop_reason: Option<StopReason>,
@@ -381,13 +503,26 @@ pub struct Gateway {
 
 impl Gateway {
     /// A gateway for `cfg` that will drive `profile` for `duration` (`None` = until the
-    /// shutdown signal).
+    /// shutdown signal). The command mode is `drive.command`, or the profile's when that
+    /// is not set; a profile of the other kind is [`CanError::ProfileMismatch`].
     pub fn new(
         cfg: &GatewayConfig,
         profile: Box<dyn DriveProfile>,
         duration: Option<Seconds>,
     ) -> Result<Self, CanError> {
         cfg.validate()?;
+        let mode = profile.mode();
+        if let Some(config) = cfg.drive.command
+            && config != mode
+        {
+            return Err(CanError::ProfileMismatch {
+                profile: mode,
+                config,
+            });
+        }
+        let mut cfg = cfg.clone();
+        cfg.drive.command = Some(mode);
+        let cfg = &cfg;
         if let Some(d) = duration
             && !(d.0.is_finite() && d.0 > 0.0)
         {
@@ -402,6 +537,7 @@ impl Gateway {
             Drive::new(cfg.right(), cfg.drive.invert_right, t),
         ];
         let mut g = Self {
+            mode,
             profile,
             duration,
             drives,
@@ -465,6 +601,16 @@ impl Gateway {
             }
         }
         f
+    }
+
+    /// The configuration in use, with `drive.command` set to the command mode.
+    pub fn config(&self) -> &GatewayConfig {
+        &self.cfg
+    }
+
+    /// What the gateway commands: torque or velocity.
+    pub fn command_mode(&self) -> CommandMode {
+        self.mode
     }
 
     /// Where the pose comes from.
@@ -1136,7 +1282,7 @@ impl Gateway {
 
     fn send_commands(&mut self) {
         for d in &self.drives {
-            self.out.push(d.command.encode(d.node));
+            self.out.push(d.command.encode(d.node, self.mode));
         }
         self.out.push(Message::Sync { counter: None }.encode());
     }
@@ -1171,10 +1317,7 @@ impl Gateway {
                 }
             }
             let cw = d.sequencer.next(st);
-            d.command = DriveCommand {
-                controlword: cw,
-                target_torque: 0,
-            };
+            d.command = Command::new(cw);
         }
         if all {
             tracing::info!("both drives in operation enabled; running");
@@ -1212,7 +1355,38 @@ impl Gateway {
             self.stop(now, StopReason::Completed);
             return;
         }
-        let raw = self.profile.forces(t);
+        let (targets, clamped, applied) = match (self.mode, self.profile.setpoint(t)) {
+            (CommandMode::Torque, Setpoint::Forces(raw)) => self.torque_targets(raw),
+            (CommandMode::Velocity, Setpoint::BeltSpeeds(raw)) => self.velocity_targets(raw),
+            (mode, sp) => {
+                let e = CanError::ProfileMismatch {
+                    profile: sp.mode(),
+                    config: mode,
+                };
+                self.stop(now, StopReason::Error(e.to_string()));
+                return;
+            }
+        };
+        for (i, target) in targets.into_iter().enumerate() {
+            self.drives[i].command = Command {
+                controlword: crate::cia402::CW_ENABLE_OPERATION,
+                target,
+            };
+            self.drives[i].fresh_status = false;
+            self.drives[i].fresh_motion = false;
+        }
+        self.nav_fresh = 0;
+        if clamped {
+            self.clamped += 1;
+        }
+        self.cycles += 1;
+        self.pending_sample = Some((t, applied));
+        self.send_commands();
+    }
+
+    /// Target torques [‰] for the profile's forces, whether any was clamped, and the
+    /// forces the sent values mean (what the recording stores).
+    fn torque_targets(&self, raw: DriveForces) -> ([i32; 2], bool, Option<DriveForces>) {
         let max = self.cfg.drive.max_track_force_n;
         let clamp = |f: f64| {
             if f.is_finite() {
@@ -1231,27 +1405,48 @@ impl Gateway {
             self.torque_permille(1, forces.right.0),
         ];
         let limit = self.cfg.drive.torque_limit_permille as i16;
-        for (i, pm) in pms.into_iter().enumerate() {
-            clamped |= pm.abs() >= limit;
-            self.drives[i].command = DriveCommand {
-                controlword: crate::cia402::CW_ENABLE_OPERATION,
-                target_torque: pm,
-            };
-            self.drives[i].fresh_status = false;
-            self.drives[i].fresh_motion = false;
-        }
-        self.nav_fresh = 0;
+        clamped |= pms.iter().any(|pm| pm.abs() >= limit);
         // Record what the drives were actually told, back in newtons.
         let applied = DriveForces {
             left: Newtons(self.force_of(0, pms[0])),
             right: Newtons(self.force_of(1, pms[1])),
         };
-        if clamped {
-            self.clamped += 1;
+        (pms.map(i32::from), clamped, Some(applied))
+    }
+
+    /// Target velocities [drive units] for the profile's belt speeds, clamped to
+    /// `max_belt_speed_mps` (a non-finite speed becomes 0), and whether any was clamped.
+    /// The recorded forces come later, from the drives' torque actual.
+    fn velocity_targets(&self, raw: BeltSpeeds) -> ([i32; 2], bool, Option<DriveForces>) {
+        let max = self.cfg.drive.max_belt_speed_mps;
+        let clamp = |v: f64| {
+            if v.is_finite() {
+                v.clamp(-max, max)
+            } else {
+                0.0
+            }
+        };
+        let speeds = [clamp(raw.left.0), clamp(raw.right.0)];
+        let mut clamped = speeds[0] != raw.left.0 || speeds[1] != raw.right.0;
+        let mut targets = [0i32; 2];
+        for (i, v) in speeds.into_iter().enumerate() {
+            let units = self.velocity_units(i, v);
+            // `as` saturates: a unit so fine that the limit overflows INTEGER32.
+            clamped |= units.abs() >= f64::from(i32::MAX);
+            targets[i] = units.round() as i32;
         }
-        self.cycles += 1;
-        self.pending_sample = Some((t, applied));
-        self.send_commands();
+        (targets, clamped, None)
+    }
+
+    /// Belt speed [m/s] as target velocity of drive `i` in its velocity unit (the unit
+    /// of 0x606C, from 0x60A9 or `drive.velocity_unit_rpm`), sign flipped when inverted:
+    /// motor rpm = v / r_sprocket · gear_ratio · 60 / 2π.
+    fn velocity_units(&self, i: usize, belt_mps: f64) -> f64 {
+        let d = &self.cfg.drive;
+        let drive = &self.drives[i];
+        let motor_rpm = belt_mps / d.sprocket_radius_m * d.gear_ratio * 60.0 / TAU;
+        let units = motor_rpm / drive.velocity_rpm_per_unit;
+        if drive.invert { -units } else { units }
     }
 
     fn force_of(&self, i: usize, pm: i16) -> f64 {
@@ -1286,7 +1481,7 @@ impl Gateway {
     }
 
     fn emit_pending_sample(&mut self) {
-        let Some((t, drive)) = self.pending_sample.take() else {
+        let Some((t, sent)) = self.pending_sample.take() else {
             return;
         };
         let fresh = self.drives.iter().all(|d| d.fresh_status && d.fresh_motion)
@@ -1295,6 +1490,12 @@ impl Gateway {
             self.missed += 1;
             return;
         }
+        // Velocity mode: the forces the drives' speed loops applied, from the torque
+        // actual (0x6077) they sampled at this SYNC.
+        let drive = sent.unwrap_or_else(|| DriveForces {
+            left: Newtons(self.force_of(0, self.drives[0].torque_actual)),
+            right: Newtons(self.force_of(1, self.drives[1].torque_actual)),
+        });
         let mut left = self.track(0);
         let mut right = self.track(1);
         let gauge = self.cfg.vehicle.track_gauge_m;
@@ -1348,13 +1549,14 @@ impl Gateway {
         let step_timeout = Duration::from_millis(u64::from(self.cfg.timing.stop_step_timeout_ms));
         match self.stop_step {
             StopStep::ZeroTorque => {
+                let what = match self.mode {
+                    CommandMode::Torque => "zero torque",
+                    CommandMode::Velocity => "zero velocity",
+                };
                 for d in &mut self.drives {
-                    d.command = DriveCommand {
-                        controlword: crate::cia402::CW_ENABLE_OPERATION,
-                        target_torque: 0,
-                    };
+                    d.command = Command::new(crate::cia402::CW_ENABLE_OPERATION);
                     d.stop_confirmed
-                        .push(format!("drive {}: zero torque sent", d.node));
+                        .push(format!("drive {}: {what} sent", d.node));
                 }
                 self.send_commands();
                 self.stop_step = StopStep::QuickStop;
@@ -1391,17 +1593,11 @@ impl Gateway {
                     self.stop_step = StopStep::Disable;
                     self.stop_step_since = now;
                     for d in &mut self.drives {
-                        d.command = DriveCommand {
-                            controlword: crate::cia402::CW_DISABLE_VOLTAGE,
-                            target_torque: 0,
-                        };
+                        d.command = Command::new(crate::cia402::CW_DISABLE_VOLTAGE);
                     }
                 } else {
                     for d in &mut self.drives {
-                        d.command = DriveCommand {
-                            controlword: crate::cia402::CW_QUICK_STOP,
-                            target_torque: 0,
-                        };
+                        d.command = Command::new(crate::cia402::CW_QUICK_STOP);
                     }
                 }
                 self.send_commands();
@@ -1434,10 +1630,7 @@ impl Gateway {
                     return;
                 }
                 for d in &mut self.drives {
-                    d.command = DriveCommand {
-                        controlword: crate::cia402::CW_DISABLE_VOLTAGE,
-                        target_torque: 0,
-                    };
+                    d.command = Command::new(crate::cia402::CW_DISABLE_VOLTAGE);
                 }
                 self.send_commands();
             }
@@ -1492,9 +1685,17 @@ pub fn configuration_script(cfg: &GatewayConfig, node: NodeId) -> Vec<SdoOp> {
     let n = u32::from(node.get());
     let t = &cfg.timing;
     let sync_type: u8 = 1;
-    let rpdo_type: u8 = match cfg.drive.torque_mode {
-        TorqueMode::CyclicSynchronous => 1,
-        TorqueMode::Profile => 255,
+    let velocity = cfg.drive.command_mode() == CommandMode::Velocity;
+    // Cyclic synchronous modes (torque 10, velocity 9) latch the RPDO at SYNC.
+    let cyclic = velocity || cfg.drive.torque_mode == TorqueMode::CyclicSynchronous;
+    let rpdo_type: u8 = if cyclic { 1 } else { 255 };
+    let (mode, target): (u8, SdoOp) = if velocity {
+        (MODE_CSV as u8, SdoOp::write_u32(0x60FF, 0, 0))
+    } else {
+        (
+            cfg.drive.torque_mode.code() as u8,
+            SdoOp::write_u16(0x6071, 0, 0),
+        )
     };
     let cycle_ms = (cfg.timing.cycle_period_us / 1000).clamp(1, 255) as u8;
     let mut s = vec![
@@ -1504,11 +1705,12 @@ pub fn configuration_script(cfg: &GatewayConfig, node: NodeId) -> Vec<SdoOp> {
         // SI unit of velocity actual; a drive without it aborts (0x06020000) and the
         // configured drive.velocity_unit_rpm applies.
         SdoOp::read(0x60A9, 0),
+        // Max torque: the target torque's limit, in velocity mode the speed loop's.
         SdoOp::write_u16(0x6072, 0, cfg.drive.torque_limit_permille),
-        SdoOp::write_u16(0x6071, 0, 0),
-        SdoOp::write_u8(0x6060, 0, cfg.drive.torque_mode.code() as u8),
+        target,
+        SdoOp::write_u8(0x6060, 0, mode),
     ];
-    if cfg.drive.torque_mode == TorqueMode::CyclicSynchronous {
+    if cyclic {
         s.push(SdoOp::write_u8(0x60C2, 1, cycle_ms));
         s.push(SdoOp::write_u8(0x60C2, 2, (-3i8) as u8));
     }
@@ -1519,11 +1721,11 @@ pub fn configuration_script(cfg: &GatewayConfig, node: NodeId) -> Vec<SdoOp> {
             1,
             (u32::from(cfg.gateway().get()) << 16) | u32::from(t.gateway_heartbeat_timeout_ms),
         ),
-        // RPDO1: controlword + target torque.
+        // RPDO1: controlword + target torque (I16) or target velocity (I32).
         SdoOp::write_u32(0x1400, 1, 0x8000_0000 | (0x200 + n)),
         SdoOp::write_u8(0x1600, 0, 0),
         SdoOp::write_u32(0x1600, 1, 0x6040_0010),
-        SdoOp::write_u32(0x1600, 2, 0x6071_0010),
+        SdoOp::write_u32(0x1600, 2, if velocity { 0x60FF_0020 } else { 0x6071_0010 }),
         SdoOp::write_u8(0x1600, 0, 2),
         SdoOp::write_u8(0x1400, 2, rpdo_type),
         SdoOp::write_u16(0x1400, 5, t.rpdo_timeout_ms),

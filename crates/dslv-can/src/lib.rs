@@ -39,21 +39,23 @@ mod tests;
 pub use bus::{BusSpec, BusStats, CanBus, Filter, LoopbackBus, LoopbackHub};
 pub use canopen::{
     DriveCommand, DriveMotion, DriveStatus, Emcy, Message, NavRaw, NmtCommand, NmtState, SdoReply,
-    SdoRequest,
+    SdoRequest, VelocityCommand,
 };
 pub use cia402::{Cia402State, Goal, Sequencer, StatusWord};
 pub use config::{
-    BusConfig, ConnectionLossAction, DriveConfig, EmulatorConfig, GatewayConfig, NodesConfig,
-    SI_UNIT_RPM, TimingConfig, TorqueMode, VehicleConfig, velocity_unit_rpm,
+    BusConfig, CommandMode, ConnectionLossAction, DEFAULT_MAX_BELT_SPEED_MPS, DriveConfig,
+    EmulatorConfig, GatewayConfig, NodesConfig, SI_UNIT_RPM, TimingConfig, TorqueMode,
+    VehicleConfig, velocity_unit_rpm,
 };
 pub use emulator::{
-    DriveEmulator, FaultKind, FaultSpec, Plant, PlantReading, Side, TrackMotion, VehicleEmulator,
+    DriveEmulator, FaultKind, FaultSpec, Plant, PlantCommand, PlantReading, Side, TrackMotion,
+    VehicleEmulator,
 };
 pub use error::{CanError, SdoAbortCode};
 pub use frame::{Frame, FrameKind, LogRecord, NodeId};
 pub use gateway::{
-    DriveProfile, DriveReport, ExprProfile, Gateway, GatewayIo, Phase, StopReason,
-    configuration_script,
+    BeltSpeedProfile, BeltSpeeds, DriveProfile, DriveReport, ExprProfile, ExprReading, Gateway,
+    GatewayIo, MODE_CSV, Phase, Setpoint, StopReason, configuration_script,
 };
 pub use runner::{
     DriveOptions, DriveProgress, EmulatorReport, TrafficLog, run_drive, run_emulator,

@@ -115,9 +115,11 @@ fn send_all<B: CanBus>(
 const STOP_FLUSH_TIMEOUT: Duration = Duration::from_millis(500);
 
 /// Run the gateway on `bus` until the duration elapses, `shutdown` completes, or a
-/// safety stop; always ends with both drives at zero torque, quick-stopped, disabled and
-/// NMT pre-operational. Every sample is appended (and flushed) to `opts.record` as it
-/// is produced. Needs a tokio runtime with timers.
+/// safety stop; always ends with both drives at zero torque (in velocity mode zero
+/// velocity), quick-stopped, disabled and NMT pre-operational. Every sample is appended
+/// (and flushed) to `opts.record` as it is produced. The recording's metadata stores the
+/// configuration with `drive.command` set to the mode used. Needs a tokio runtime with
+/// timers.
 pub async fn run_drive<B: CanBus>(
     mut bus: B,
     cfg: &GatewayConfig,
@@ -127,6 +129,8 @@ pub async fn run_drive<B: CanBus>(
     progress: &mut dyn FnMut(DriveProgress),
 ) -> Result<DriveReport, CanError> {
     let mut gw = Gateway::new(cfg, profile, opts.duration)?;
+    // With drive.command resolved to the profile's mode: what the recording stores.
+    let cfg = &gw.config().clone();
     let load = cfg.bus_load();
     if load > 0.7 {
         tracing::warn!(

@@ -12,11 +12,15 @@ use dslv_types::{
 use crate::bus::{CanBus, LoopbackBus, LoopbackHub};
 use crate::canopen::Message;
 use crate::cia402::Cia402State;
-use crate::config::{GatewayConfig, TorqueMode};
-use crate::emulator::{FaultSpec, Plant, PlantReading, Side, TrackMotion, VehicleEmulator};
+use crate::config::{CommandMode, GatewayConfig, TorqueMode};
+use crate::emulator::{
+    FaultSpec, Plant, PlantCommand, PlantReading, Side, TrackMotion, VehicleEmulator,
+};
 use crate::error::CanError;
 use crate::frame::Frame;
-use crate::gateway::{DriveReport, Gateway, Phase, StopReason};
+use crate::gateway::{
+    BeltSpeedProfile, BeltSpeeds, DriveProfile, DriveReport, Gateway, Phase, Setpoint, StopReason,
+};
 
 /// Simulated time step of the rig.
 const STEP: Duration = Duration::from_micros(500);
@@ -44,11 +48,23 @@ impl FirstOrderPlant {
     }
 }
 
+/// Sprocket inertia and damping of [`FirstOrderPlant`].
+const J: f64 = 20.0;
+const B: f64 = 400.0;
+/// The rig's speed servo force limit \[N\].
+const SERVO_MAX_N: f64 = 1500.0;
+
 impl Plant for FirstOrderPlant {
-    fn step(&mut self, forces: DriveForces, dt: Seconds) -> Result<PlantReading, CanError> {
-        const J: f64 = 20.0;
-        const B: f64 = 400.0;
-        let f = [forces.left.0, forces.right.0];
+    fn step(&mut self, command: PlantCommand, dt: Seconds) -> Result<PlantReading, CanError> {
+        let f = match command {
+            PlantCommand::Forces(forces) => [forces.left.0, forces.right.0],
+            // A speed servo: the force that reaches the target speed in this step, limited.
+            PlantCommand::BeltSpeeds(v) => [(0, v.left.0), (1, v.right.0)].map(|(i, v)| {
+                let target = v / self.radius;
+                let need = (J * (target - self.omega[i]) / dt.0 + B * self.omega[i]) / self.radius;
+                need.clamp(-SERVO_MAX_N, SERVO_MAX_N)
+            }),
+        };
         for (i, f) in f.into_iter().enumerate() {
             self.omega[i] += (f * self.radius - B * self.omega[i]) / J * dt.0;
             self.angle[i] += self.omega[i] * dt.0;
@@ -72,6 +88,10 @@ impl Plant for FirstOrderPlant {
             state: *s,
             left: m(0),
             right: m(1),
+            forces: DriveForces {
+                left: Newtons(f[0]),
+                right: Newtons(f[1]),
+            },
         })
     }
 }
@@ -95,7 +115,26 @@ struct Rig {
 type DropRule = Box<dyn Fn(Duration, &Frame) -> bool>;
 
 impl Rig {
+    /// The rig with the torque profile: 300 N left, 500 N right after 0.1 s.
     fn new(cfg: &GatewayConfig, faults: &[&str], duration: Option<f64>) -> Self {
+        let profile = Box::new(|t: Seconds| DriveForces {
+            left: Newtons(if t.0 > 0.1 { 300.0 } else { 0.0 }),
+            right: Newtons(if t.0 > 0.1 { 500.0 } else { 0.0 }),
+        });
+        Self::with_profile(cfg, faults, duration, profile)
+    }
+
+    /// The rig in velocity mode with [`speed_profile`].
+    fn velocity(cfg: &GatewayConfig, faults: &[&str], duration: Option<f64>) -> Self {
+        Self::with_profile(cfg, faults, duration, speed_profile())
+    }
+
+    fn with_profile(
+        cfg: &GatewayConfig,
+        faults: &[&str],
+        duration: Option<f64>,
+        profile: Box<dyn DriveProfile>,
+    ) -> Self {
         let faults: Vec<FaultSpec> = faults
             .iter()
             .map(|f| FaultSpec::parse(f).unwrap())
@@ -103,10 +142,6 @@ impl Rig {
         let hub = LoopbackHub::new();
         let mut gw_bus = hub.endpoint();
         let emu_bus = hub.endpoint();
-        let profile = Box::new(|t: Seconds| DriveForces {
-            left: Newtons(if t.0 > 0.1 { 300.0 } else { 0.0 }),
-            right: Newtons(if t.0 > 0.1 { 500.0 } else { 0.0 }),
-        });
         let gw = Gateway::new(cfg, profile, duration.map(Seconds)).unwrap();
         gw_bus.set_filters(&gw.filters()).unwrap();
         let mut emu = VehicleEmulator::new(cfg, FirstOrderPlant::new(cfg), &faults).unwrap();
@@ -240,6 +275,12 @@ impl Rig {
                 d.state()
             );
             assert_eq!(d.applied_torque(), 0, "{} drive torque", side.name());
+            assert!(
+                matches!(d.applied_velocity(), None | Some(0)),
+                "{} drive speed loop still holds {:?}",
+                side.name(),
+                d.applied_velocity()
+            );
         }
         assert!(
             report
@@ -275,10 +316,46 @@ impl Rig {
             })
             .collect()
     }
+
+    /// The target velocities of every velocity-mode RPDO1 the gateway sent, per node.
+    fn velocities(&self, node: u32) -> Vec<i32> {
+        self.sent_by_gateway
+            .iter()
+            .filter(|f| f.id() == 0x200 + node)
+            .filter_map(|f| crate::canopen::VelocityCommand::decode(f).ok())
+            .map(|c| c.target_velocity)
+            .collect()
+    }
 }
 
 fn cfg() -> GatewayConfig {
     GatewayConfig::default()
+}
+
+/// Left and right belt speeds of [`speed_profile`] after 0.1 s \[m/s\]: the rig's plant
+/// needs 356 N and 711 N to hold them (B ω / r), under its servo limit.
+const SPEED_L: f64 = 0.02;
+const SPEED_R: f64 = 0.04;
+
+fn speed_profile() -> Box<dyn DriveProfile> {
+    Box::new(BeltSpeedProfile(|t: Seconds| {
+        let on = if t.0 > 0.1 { 1.0 } else { 0.0 };
+        BeltSpeeds {
+            left: MetresPerSecond(SPEED_L * on),
+            right: MetresPerSecond(SPEED_R * on),
+        }
+    }))
+}
+
+fn velocity_cfg() -> GatewayConfig {
+    let mut c = cfg();
+    c.drive.command = Some(CommandMode::Velocity);
+    c
+}
+
+/// One unit of velocity (1 rpm at the motor) as belt speed on the default drive train.
+fn speed_quantum(c: &GatewayConfig, rpm_per_unit: f64) -> f64 {
+    rpm_per_unit * TAU / 60.0 / c.drive.gear_ratio * c.drive.sprocket_radius_m
 }
 
 #[test]
@@ -938,4 +1015,349 @@ fn navigation_heartbeat_settings_are_validated() {
     let mut c = nav_heartbeat_cfg();
     c.nodes.navigation = None;
     assert!(c.validate().is_err(), "needs a navigation node");
+}
+
+// ---- Velocity mode (cyclic synchronous velocity, mode 9) ----
+
+/// Recorded force tolerance \[N\]: torque actual has a resolution of 1 ‰ of the rated
+/// 1.43 N·m, 0.92 N of track force through the default drive train.
+const FORCE_TOL: f64 = 1.0;
+
+#[test]
+fn velocity_mode_writes_mode_9_and_maps_target_velocity_and_torque_actual() {
+    let mut rig = Rig::velocity(&velocity_cfg(), &[], Some(0.5));
+    rig.run_until_phase(Phase::Run, Duration::from_secs(2));
+    let sdo: Vec<String> = rig
+        .sent_by_gateway
+        .iter()
+        .filter(|f| f.id() == 0x601)
+        .map(Frame::to_candump)
+        .collect();
+    for (want, what) in [
+        ("601#23FF600000000000", "0x60FF target velocity = 0"),
+        (
+            "601#2F60600009000000",
+            "0x6060 = 9 (cyclic synchronous velocity)",
+        ),
+        ("601#2FC2600105000000", "0x60C2 interpolation period 5 ms"),
+        ("601#2300160110004060", "RPDO1 entry 1: controlword 0x6040"),
+        (
+            "601#230016022000FF60",
+            "RPDO1 entry 2: target velocity 0x60FF, 32 bits",
+        ),
+        ("601#2F00140201000000", "RPDO1 latched at SYNC (type 1)"),
+        (
+            "601#23001A0210007760",
+            "TPDO1 entry 2: torque actual 0x6077",
+        ),
+        (
+            "601#23011A0220006C60",
+            "TPDO2 entry 2: velocity actual 0x606C",
+        ),
+    ] {
+        assert!(
+            sdo.iter().any(|s| s == want),
+            "{what}: {want} not in {sdo:?}"
+        );
+    }
+    assert!(
+        !sdo.iter().any(|s| s.starts_with("601#2B717000")),
+        "no target torque in velocity mode: {sdo:?}"
+    );
+    for side in [Side::Left, Side::Right] {
+        let d = rig.emu.drive(side);
+        assert_eq!(d.state(), Cia402State::OperationEnabled);
+        assert_eq!(d.mode(), 9, "0x6061 reports the mode");
+        assert_eq!(d.dictionary().get(0x1600, 2), 0x60FF_0020);
+    }
+    // The enable sequence ran with target velocity 0, in 6-byte RPDOs.
+    let rpdos: Vec<&Frame> = rig
+        .sent_by_gateway
+        .iter()
+        .filter(|f| f.id() == 0x201)
+        .collect();
+    assert!(rpdos.len() >= 3 && rpdos.iter().all(|f| f.len() == 6));
+    assert!(rig.velocities(1).iter().all(|&v| v == 0));
+    let cws: Vec<u16> = rpdos
+        .iter()
+        .map(|f| u16::from_le_bytes([f.data()[0], f.data()[1]]))
+        .collect();
+    for cw in [0x0006, 0x0007, 0x000F] {
+        assert!(cws.contains(&cw), "controlword {cw:#06x} in {cws:04x?}");
+    }
+}
+
+#[test]
+fn velocity_mode_holds_the_commanded_belt_speeds_and_records_the_forces_applied() {
+    let c = velocity_cfg();
+    let mut rig = Rig::velocity(&c, &[], Some(1.0));
+    let report = rig.run_until_done(Duration::from_secs(3));
+    assert!(matches!(report.reason, StopReason::Completed), "{report:?}");
+    assert!(report.cycles >= 199, "{report:?}");
+    assert!(report.missed_feedback <= 2, "{report:?}");
+    assert_eq!(report.clamped_cycles, 0);
+    // One unit of 0x60FF / 0x606C (1 rpm at the motor): the command's resolution.
+    let q = speed_quantum(&c, 1.0);
+    let r = c.drive.sprocket_radius_m;
+    let late: Vec<_> = rig.samples.iter().filter(|s| s.t.0 > 0.3).collect();
+    assert!(late.len() > 100);
+    for s in late {
+        let tr = s.tracks.unwrap();
+        assert!((tr.left.belt_speed.0 - SPEED_L).abs() <= q, "{s:?}");
+        assert!((tr.right.belt_speed.0 - SPEED_R).abs() <= q, "{s:?}");
+        // The force the rig's plant needs to hold a belt speed (B ω / r), as the
+        // drives reported it in torque actual.
+        let hold = |v: f64| B * (v / r) / r;
+        assert!(
+            (s.drive.left.0 - hold(tr.left.belt_speed.0)).abs() < FORCE_TOL,
+            "{s:?}"
+        );
+        assert!(
+            (s.drive.right.0 - hold(tr.right.belt_speed.0)).abs() < FORCE_TOL,
+            "{s:?}"
+        );
+    }
+    let last = rig.samples.last().unwrap();
+    assert!(last.state.omega.0 > 0.0, "faster right belt: turns left");
+    assert!(
+        report
+            .stop_log
+            .iter()
+            .any(|l| l == "drive 1: zero velocity sent"),
+        "{:?}",
+        report.stop_log
+    );
+    rig.assert_safe_state(&report);
+}
+
+#[test]
+fn belt_speeds_become_target_velocities_with_inversion_unit_and_clamping() {
+    // Motor rpm = v / 0.15 m · 160 · 60 / 2π: 0.02 m/s → 203.72, 0.04 → 407.44,
+    // 0.03 → 305.58 rpm.
+    struct Case {
+        invert_left: bool,
+        si_unit: u32,
+        max_belt_speed_mps: f64,
+        want: [i32; 2],
+        clamped: bool,
+    }
+    for case in [
+        Case {
+            invert_left: false,
+            si_unit: crate::config::SI_UNIT_RPM,
+            max_belt_speed_mps: 0.45,
+            want: [204, 407],
+            clamped: false,
+        },
+        Case {
+            invert_left: true,
+            si_unit: crate::config::SI_UNIT_RPM,
+            max_belt_speed_mps: 0.45,
+            want: [-204, 407],
+            clamped: false,
+        },
+        Case {
+            invert_left: false,
+            si_unit: 0xFDB4_4700, // 0.001 rpm, read from 0x60A9
+            max_belt_speed_mps: 0.45,
+            want: [203_718, 407_437],
+            clamped: false,
+        },
+        Case {
+            invert_left: false,
+            si_unit: crate::config::SI_UNIT_RPM,
+            max_belt_speed_mps: 0.03,
+            want: [204, 306],
+            clamped: true,
+        },
+    ] {
+        let mut c = velocity_cfg();
+        c.drive.invert_left = case.invert_left;
+        c.emulator.si_unit_velocity = case.si_unit;
+        c.drive.max_belt_speed_mps = case.max_belt_speed_mps;
+        let mut rig = Rig::velocity(&c, &[], None);
+        rig.run_until_phase(Phase::Run, Duration::from_secs(2));
+        rig.run_for(Duration::from_millis(400));
+        let got = [1, 2].map(|n| *rig.velocities(n).last().unwrap());
+        assert_eq!(got, case.want, "invert {}", case.invert_left);
+        // Feedback and recorded force are back in the vehicle's sign convention.
+        let s = rig.samples.last().unwrap();
+        let tr = s.tracks.unwrap();
+        assert!((tr.left.belt_speed.0 - SPEED_L).abs() < 1e-3, "{s:?}");
+        assert!(s.drive.left.0 > 0.0, "forward force on the left: {s:?}");
+        assert!(
+            rig.emu.reading().left.speed.0 > 0.0,
+            "the left belt runs forward"
+        );
+        let right = SPEED_R.min(case.max_belt_speed_mps);
+        assert!((tr.right.belt_speed.0 - right).abs() < 1e-3, "{s:?}");
+        let now = rig.now;
+        rig.gw.stop(now, StopReason::Shutdown);
+        let report = rig.run_until_done(Duration::from_secs(1));
+        assert_eq!(report.clamped_cycles > 0, case.clamped, "{report:?}");
+    }
+}
+
+#[test]
+fn a_profile_of_the_other_kind_than_drive_command_is_a_setup_error() {
+    let forces = || Box::new(|_: Seconds| DriveForces::default());
+    let mut c = cfg();
+    c.drive.command = Some(CommandMode::Velocity);
+    match Gateway::new(&c, forces(), None) {
+        Err(e @ CanError::ProfileMismatch { .. }) => assert_eq!(
+            e.to_string(),
+            "the drive profile gives track forces (torque mode) but drive.command = \"velocity\" commands belt speeds"
+        ),
+        other => panic!("{:?}", other.err()),
+    }
+    c.drive.command = Some(CommandMode::Torque);
+    assert!(matches!(
+        Gateway::new(&c, speed_profile(), None).err(),
+        Some(CanError::ProfileMismatch {
+            profile: CommandMode::Velocity,
+            config: CommandMode::Torque
+        })
+    ));
+    // Unset, the profile decides, and the configuration in use says so.
+    let gw = Gateway::new(&cfg(), speed_profile(), None).unwrap();
+    assert_eq!(gw.command_mode(), CommandMode::Velocity);
+    assert_eq!(gw.config().drive.command, Some(CommandMode::Velocity));
+    let gw = Gateway::new(&cfg(), forces(), None).unwrap();
+    assert_eq!(gw.command_mode(), CommandMode::Torque);
+}
+
+/// Claims belt speeds, gives forces after 0.2 s.
+struct Turncoat;
+
+impl DriveProfile for Turncoat {
+    fn mode(&self) -> CommandMode {
+        CommandMode::Velocity
+    }
+
+    fn setpoint(&mut self, t: Seconds) -> Setpoint {
+        if t.0 < 0.2 {
+            Setpoint::BeltSpeeds(BeltSpeeds::default())
+        } else {
+            Setpoint::Forces(DriveForces::default())
+        }
+    }
+}
+
+#[test]
+fn a_profile_that_changes_kind_during_the_run_stops_it_safely() {
+    let mut rig = Rig::with_profile(&cfg(), &[], None, Box::new(Turncoat));
+    let report = rig.run_until_done(Duration::from_secs(3));
+    assert_eq!(report.reason.kind(), "error", "{report:?}");
+    assert!(
+        report.reason.to_string().contains("gives track forces"),
+        "{}",
+        report.reason
+    );
+    rig.assert_safe_state(&report);
+}
+
+#[derive(Clone, Copy, Debug)]
+enum Trigger {
+    Fault(&'static str),
+    CtrlC,
+    OutsideError,
+    BusOff,
+}
+
+#[test]
+fn every_safety_stop_path_also_stops_velocity_mode_safely() {
+    for (trigger, kind) in [
+        (Trigger::Fault("drive-fault:left@0.2"), "drive-fault"),
+        (Trigger::Fault("heartbeat-stop:right@0.3"), "heartbeat-lost"),
+        (Trigger::Fault("no-heartbeat:left"), "heartbeat-lost"),
+        (Trigger::Fault("stale-feedback:right@0.2"), "stale-feedback"),
+        (Trigger::Fault("sdo-silent:left"), "setup-failed"),
+        (Trigger::Fault("wrong-sdo:right"), "setup-failed"),
+        (Trigger::CtrlC, "shutdown"),
+        (Trigger::OutsideError, "error"),
+        (Trigger::BusOff, "bus-off"),
+    ] {
+        let faults: Vec<&str> = match trigger {
+            Trigger::Fault(f) => vec![f],
+            _ => vec![],
+        };
+        let mut rig = Rig::velocity(&velocity_cfg(), &faults, None);
+        if !matches!(trigger, Trigger::Fault(_)) {
+            rig.run_until_phase(Phase::Run, Duration::from_secs(2));
+            rig.run_for(Duration::from_millis(300));
+            let now = rig.now;
+            match trigger {
+                Trigger::CtrlC => rig.gw.stop(now, StopReason::Shutdown),
+                Trigger::OutsideError => rig.gw.stop(now, StopReason::Error("disk full".into())),
+                _ => rig.hub.inject_bus_off(),
+            }
+        }
+        let report = rig.run_until_done(Duration::from_secs(3));
+        assert_eq!(report.reason.kind(), kind, "{trigger:?}: {report:?}");
+        if kind != "setup-failed" {
+            assert!(rig.velocities(1).iter().any(|&v| v != 0), "{trigger:?} ran");
+            assert!(
+                report
+                    .stop_log
+                    .iter()
+                    .any(|l| l.ends_with("zero velocity sent")),
+                "{trigger:?}: {:?}",
+                report.stop_log
+            );
+        }
+        if !matches!(trigger, Trigger::BusOff) {
+            // On the bus: zero velocity with operation enabled, then quick stop, and no
+            // speed other than 0 after the zero.
+            for node in [1u32, 2] {
+                let cmds: Vec<(u16, i32)> = rig
+                    .sent_by_gateway
+                    .iter()
+                    .filter(|f| f.id() == 0x200 + node)
+                    .filter_map(|f| crate::canopen::VelocityCommand::decode(f).ok())
+                    .map(|c| (c.controlword, c.target_velocity))
+                    .collect();
+                let Some(q) = cmds.iter().position(|&(cw, _)| cw == 0x0002) else {
+                    assert_eq!(kind, "setup-failed", "{trigger:?}: no quick stop: {cmds:?}");
+                    continue;
+                };
+                assert_eq!(
+                    cmds[q - 1],
+                    (0x000F, 0),
+                    "{trigger:?}: zero before quick stop"
+                );
+                assert!(
+                    cmds[q..].iter().all(|&(_, v)| v == 0),
+                    "{trigger:?}: {cmds:?}"
+                );
+            }
+        }
+        // Whatever the gateway reached, the drives' own watchdogs finish the job.
+        rig.run_for(Duration::from_millis(300));
+        rig.assert_safe_state(&report);
+    }
+}
+
+#[test]
+fn velocity_drives_stop_their_belts_when_the_gateway_disappears() {
+    let mut rig = Rig::velocity(&velocity_cfg(), &[], None);
+    rig.run_until_phase(Phase::Run, Duration::from_secs(2));
+    rig.run_for(Duration::from_millis(300));
+    assert!(rig.emu.drive(Side::Left).applied_velocity().unwrap() > 0);
+    rig.gateway_alive = false;
+    // RPDO event timer 100 ms, then 300 ms for the free belts to stop (J / B = 0.05 s).
+    for _ in 0..(400 * 2) {
+        rig.step();
+    }
+    for side in [Side::Left, Side::Right] {
+        let d = rig.emu.drive(side);
+        assert_ne!(d.state(), Cia402State::OperationEnabled);
+        assert_eq!(d.applied_velocity(), None);
+        assert_eq!(
+            d.dictionary().get(0x6077, 0),
+            0,
+            "no torque from a stopped loop"
+        );
+    }
+    assert!(rig.emu.reading().left.speed.0.abs() < 1e-3);
+    assert!(rig.emu.reading().right.speed.0.abs() < 1e-3);
 }
