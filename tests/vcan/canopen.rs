@@ -50,8 +50,14 @@ pub enum Co {
     },
     /// Other TPDOs (3, 4; the navigation node's).
     OtherTpdo { node: u8, n: u8, data: Vec<u8> },
-    /// RPDO1 (gateway → drive) as mapped: controlword, target torque.
+    /// RPDO1 (gateway → drive) as mapped in torque mode: controlword, target torque.
     Rpdo1 { node: u8, control: u16, torque: i16 },
+    /// RPDO1 as mapped in velocity mode (6 bytes): controlword, target velocity.
+    Rpdo1Velocity {
+        node: u8,
+        control: u16,
+        velocity: i32,
+    },
     /// Other RPDOs.
     OtherRpdo { node: u8, n: u8, data: Vec<u8> },
     /// SDO request to `node`.
@@ -122,10 +128,15 @@ pub fn decode(f: &LoggedFrame) -> Co {
             n: ((func - 0x180) / 0x100 + 1) as u8,
             data: d.clone(),
         }),
-        (0x200, n) if d.len() >= 4 => Some(Co::Rpdo1 {
+        (0x200, n) if d.len() == 4 => Some(Co::Rpdo1 {
             node: n,
             control: u16le(d, 0).unwrap_or(0),
             torque: u16le(d, 2).unwrap_or(0) as i16,
+        }),
+        (0x200, n) if d.len() == 6 => Some(Co::Rpdo1Velocity {
+            node: n,
+            control: u16le(d, 0).unwrap_or(0),
+            velocity: i32le(d, 2).unwrap_or(0),
         }),
         (0x200 | 0x300 | 0x400 | 0x500, n) => Some(Co::OtherRpdo {
             node: n,
@@ -241,6 +252,14 @@ mod tests {
                 node: 1,
                 control: 0x000F,
                 torque: -24
+            }
+        );
+        assert_eq!(
+            co("(1.000000) v 201#0F0035050000"),
+            Co::Rpdo1Velocity {
+                node: 1,
+                control: 0x000F,
+                velocity: 1333
             }
         );
         assert_eq!(

@@ -119,8 +119,17 @@ impl Rig {
     }
 
     /// `dslv drive` on this bus with the test config, recording to `run.msgpack` and
-    /// logging traffic to `traffic.log`, plus `args`.
+    /// logging traffic to `traffic.log`, plus `args`, whose --left/--right values are
+    /// track forces (`--unit force`: torque mode).
     pub fn drive(&self, args: &[&str]) -> Proc {
+        let mut all = vec!["--unit", "force"];
+        all.extend_from_slice(args);
+        self.drive_with(&all)
+    }
+
+    /// As [`Rig::drive`] with `args` as they are (--left/--right default to sprocket
+    /// speeds in deg/s: velocity mode).
+    pub fn drive_with(&self, args: &[&str]) -> Proc {
         let mut cmd = Command::new(DSLV);
         cmd.arg("drive")
             .arg("--bus")
@@ -254,6 +263,9 @@ fn controlwords(frames: &[(LoggedFrame, Co)], node: u8, from: usize) -> Vec<(usi
         let cw = match co {
             Co::Rpdo1 {
                 node: n, control, ..
+            }
+            | Co::Rpdo1Velocity {
+                node: n, control, ..
             } if *n == node => Some(*control),
             _ => match sdo_write(co) {
                 Some((n, 0x6040, 0, v)) if n == node => Some(v as u16),
@@ -305,39 +317,42 @@ fn assert_enable_sequence(frames: &[(LoggedFrame, Co)], node: u8) {
     }
 }
 
+/// The target (torque in torque mode, velocity in velocity mode) of an RPDO1 to `node`.
+fn rpdo1_target(co: &Co, node: u8) -> Option<i64> {
+    match co {
+        Co::Rpdo1 {
+            node: n, torque, ..
+        } if *n == node => Some(i64::from(*torque)),
+        Co::Rpdo1Velocity {
+            node: n, velocity, ..
+        } if *n == node => Some(i64::from(*velocity)),
+        _ => None,
+    }
+}
+
 /// Asserts that from capture index `from` on, the gateway brought `node` down safely:
-/// zero torque, quick stop, disable voltage, NMT pre-operational, in that order, and never
-/// a non-zero torque after the zero.
+/// zero torque (velocity mode: zero velocity), quick stop, disable voltage, NMT
+/// pre-operational, in that order, and never a non-zero target after the zero.
 fn assert_safe_stop(frames: &[(LoggedFrame, Co)], node: u8, from: usize) {
     let zero = frames
         .iter()
         .enumerate()
         .skip(from)
-        .find_map(|(i, (_, co))| match co {
-            Co::Rpdo1 {
-                node: n, torque: 0, ..
-            } if *n == node => Some(i),
-            _ => None,
-        });
+        .find_map(|(i, (_, co))| (rpdo1_target(co, node) == Some(0)).then_some(i));
     let zero =
-        zero.unwrap_or_else(|| panic!("drive {node}: no zero-torque command after the trigger"));
-    let after_zero_torques: Vec<i16> = frames[zero..]
+        zero.unwrap_or_else(|| panic!("drive {node}: no zero-target command after the trigger"));
+    let after_zero_targets: Vec<i64> = frames[zero..]
         .iter()
-        .filter_map(|(_, co)| match co {
-            Co::Rpdo1 {
-                node: n, torque, ..
-            } if *n == node => Some(*torque),
-            _ => None,
-        })
+        .filter_map(|(_, co)| rpdo1_target(co, node))
         .collect();
     assert!(
-        after_zero_torques.iter().all(|t| *t == 0),
-        "drive {node}: torque commanded again after the stop: {after_zero_torques:?}"
+        after_zero_targets.iter().all(|t| *t == 0),
+        "drive {node}: torque or speed commanded again after the stop: {after_zero_targets:?}"
     );
     let cws = controlwords(frames, node, zero);
     let at = |cw: u16| cws.iter().find(|(_, c)| *c == cw).map(|(i, _)| *i);
     let quick = at(CW_QUICK_STOP)
-        .unwrap_or_else(|| panic!("drive {node}: no quick stop after zero torque: {cws:04x?}"));
+        .unwrap_or_else(|| panic!("drive {node}: no quick stop after the zero: {cws:04x?}"));
     let disable = cws
         .iter()
         .find(|(i, c)| *c == CW_DISABLE_VOLTAGE && *i > quick)
@@ -569,6 +584,100 @@ fn drive_profile_enables_drives_records_and_stops_cleanly() {
     assert_eq!(
         syncs_logged, syncs_seen,
         "SYNCs in the gateway's log vs on the wire"
+    );
+}
+
+/// Target velocities of `--left 50 --right 100` (deg/s at the sprocket) in the drives' rpm:
+/// 50 deg/s = 8.33 rpm at the sprocket, x 160 = 1333 rpm at the motor.
+const CSV_TARGETS_RPM: [i32; 2] = [1333, 2667];
+/// Recorded belt speed against the command \[m/s\]: one rpm at the motor is 0.98 mm/s.
+const BELT_SPEED_TOL_MPS: f64 = 1e-3;
+
+#[test]
+#[ignore = "needs a vcan interface: run scripts/vcan-tests"]
+fn velocity_mode_holds_the_sprocket_speeds_records_the_forces_and_stops_cleanly() {
+    let mut rig = Rig::start(
+        "velocity_mode_holds_the_sprocket_speeds_records_the_forces_and_stops_cleanly",
+        &[],
+    );
+    // Sprocket speeds in deg/s (the default --unit speed): velocity mode.
+    let mut drive = rig.drive_with(&[
+        "--left",
+        "STEP(Time,0,0,0.5,50)",
+        "--right",
+        "STEP(Time,0,0,0.5,100)",
+        "--duration",
+        "4",
+    ]);
+    let (code, out) = rig.finish(&mut drive, Duration::from_secs(40));
+    assert_stop_reason(code, &out, 0, &["completed"]);
+    assert!(
+        out.contains("drive: stop: drive 1: zero velocity sent"),
+        "{out}"
+    );
+    let frames = rig.frames();
+    end(&mut rig);
+    let start = frames
+        .iter()
+        .position(|(_, c)| matches!(c, Co::Nmt { cmd: NMT_START, .. }))
+        .expect("NMT start");
+    for node in [LEFT, RIGHT] {
+        let writes: Vec<_> = frames[..start]
+            .iter()
+            .filter_map(|(_, c)| sdo_write(c))
+            .filter(|(n, ..)| *n == node)
+            .collect();
+        assert!(
+            writes.iter().any(|w| w.1 == 0x6060 && w.3 == 9),
+            "drive {node}: mode 9 (cyclic synchronous velocity) not written: {writes:x?}"
+        );
+        assert!(
+            writes
+                .iter()
+                .any(|w| w.1 == 0x1600 && w.2 == 2 && w.3 == 0x60FF_0020),
+            "drive {node}: target velocity 0x60FF not mapped into RPDO1: {writes:x?}"
+        );
+        assert_enable_sequence(&frames, node);
+    }
+    assert!(
+        !frames.iter().any(|(_, c)| matches!(c, Co::Rpdo1 { .. })),
+        "no torque-mode RPDO1 in velocity mode"
+    );
+    let stop = frames
+        .iter()
+        .rposition(|(_, c)| matches!(c, Co::Rpdo1Velocity { velocity, .. } if *velocity != 0))
+        .expect("speed commanded");
+    for (node, want) in [LEFT, RIGHT].into_iter().zip(CSV_TARGETS_RPM) {
+        let last = frames[..=stop]
+            .iter()
+            .rev()
+            .find_map(|(_, c)| rpdo1_target(c, node).filter(|v| *v != 0));
+        assert_eq!(last, Some(i64::from(want)), "drive {node} target velocity");
+        assert_safe_stop(&frames, node, stop);
+    }
+    let traj = Trajectory::read(rig.record()).expect("recording readable");
+    traj.validate().expect("recording valid");
+    let last = traj.samples.last().expect("samples");
+    let tracks = last.tracks.expect("track telemetry");
+    // 50 and 100 deg/s at the 0.15 m sprocket.
+    assert!(
+        (tracks.left.belt_speed.0 - 0.1309).abs() < BELT_SPEED_TOL_MPS,
+        "{tracks:?}"
+    );
+    assert!(
+        (tracks.right.belt_speed.0 - 0.2618).abs() < BELT_SPEED_TOL_MPS,
+        "{tracks:?}"
+    );
+    assert!(
+        traj.samples
+            .iter()
+            .any(|s| s.drive.right.0.abs() > 10.0 && s.drive.right.0.is_finite()),
+        "the servo forces (torque actual) are recorded"
+    );
+    assert!(
+        last.state.theta.0 > 0.05,
+        "faster right track: turns left, theta {}",
+        last.state.theta.0
     );
 }
 
