@@ -10,6 +10,8 @@ const README_TOL: f64 = 1.5e-3;
 /// Re-simulating a dataset's first seconds must match it this closely (same code and
 /// config; rapier2d without enhanced determinism may round differently on another CPU).
 const REPRODUCE_TOL: f64 = 1e-6;
+/// A belt held by the speed servo runs at its command up to round-off \[m/s\].
+const BELT_SPEED_TOL_MPS: f64 = 1e-9;
 
 #[test]
 fn scenario_run_writes_msgpack_and_csv_and_prints_a_summary() {
@@ -39,8 +41,16 @@ fn scenario_run_writes_msgpack_and_csv_and_prints_a_summary() {
     assert_eq!(t.len(), 21);
     assert_eq!(t.meta.scenario, "constant");
     let last = t.samples.last().expect("samples");
-    assert!(last.state.vx.0 > 0.0 && last.tracks.is_some());
-    assert_eq!(last.drive.right.0, 80.0);
+    assert!(last.state.vx.0 > 0.0);
+    // The default reading: 80 deg/s of the 0.15 m sprocket, held by the speed servo, whose
+    // force is the recorded drive.
+    let tracks = last.tracks.expect("per-track telemetry");
+    assert!(
+        (tracks.right.belt_speed.0 - 80f64.to_radians() * 0.15).abs() < BELT_SPEED_TOL_MPS,
+        "belt {}",
+        tracks.right.belt_speed.0
+    );
+    assert!(last.drive.right.0.is_finite() && last.drive.right.0 != 80.0);
     let csv = std::fs::read_to_string(dir.path().join("run.csv")).expect("csv");
     assert!(csv.contains("t_s,x_m,y_m,theta_rad,vx_mps,vy_mps,omega_radps,f_left_n,f_right_n"));
     let back = Trajectory::read(dir.path().join("run.csv")).expect("csv reads back");
@@ -77,6 +87,31 @@ fn custom_drives_and_overrides_are_honoured() {
             .as_deref()
             .is_some_and(|c| c.contains("dt_ms = 2.0"))
     );
+    let belt = t.samples[10].tracks.expect("telemetry").left.belt_speed.0;
+    assert!(
+        (belt - 60f64.to_radians() * 0.15).abs() < BELT_SPEED_TOL_MPS,
+        "belt {belt}"
+    );
+
+    // The force reading records the expression's value as the drive force.
+    let force = repo_path("configs/vehicle/force_drive.toml");
+    ok_in(
+        dir.path(),
+        &[
+            "simulate",
+            "--left",
+            "STEP(Time,0,0,0.01,60)",
+            "--right",
+            "STEP(Time,0,0,0.01,60)",
+            "--duration",
+            "1",
+            "--config",
+            s(&force),
+            "-o",
+            "f.msgpack",
+        ],
+    );
+    let t = Trajectory::read(dir.path().join("f.msgpack")).expect("read");
     assert_eq!(t.samples[10].drive.left.0, 60.0);
 }
 

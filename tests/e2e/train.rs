@@ -6,24 +6,30 @@ use dslv_types::Trajectory;
 
 use crate::common::{fails_in, ok_in, repo_path, s, tempdir};
 
-/// Simulates `seconds` of the named scenario with `dslv simulate` into `dir/run.msgpack`
-/// (the simulator records every 0.1 s) and reads it back.
-fn simulated_run(dir: &std::path::Path, scenario: &str, seconds: u32) -> Trajectory {
+/// Simulates `seconds` with `dslv simulate` and `drive` (`--scenario NAME` or
+/// `--left EXPR --right EXPR`) into `dir/run.msgpack` (the simulator records every 0.1 s)
+/// and reads it back.
+fn simulated_run(dir: &std::path::Path, drive: &[&str], seconds: u32) -> Trajectory {
     let run = dir.join("run.msgpack");
-    ok_in(
-        dir,
-        &[
-            "simulate",
-            "--scenario",
-            scenario,
-            "--duration",
-            &seconds.to_string(),
-            "-o",
-            s(&run),
-        ],
-    );
+    let duration = seconds.to_string();
+    let mut args = vec!["simulate"];
+    args.extend_from_slice(drive);
+    args.extend_from_slice(&["--duration", &duration, "-o", s(&run)]);
+    ok_in(dir, &args);
     Trajectory::read(&run).expect("the simulated run reads back")
 }
+
+/// A field engineer's excitation run: the seed's variable-scenario start (50 and 100 deg/s),
+/// then both sprocket speeds stepped every 10 s (over 1 s, to 20–90 deg/s), so the test
+/// block (the last 30 %, 42–60 s) holds a speed change. With constant drives the belts
+/// are held at constant speed and persistence is exact to ≈ 1e-6 m/s on vx and ω after
+/// the ramp: no model can beat it there (docs/learning.md).
+const EXCITATION: [&str; 4] = [
+    "--left",
+    "STEP(Time,0,0,0.01,50)+STEP(Time,10,0,11,30)+STEP(Time,20,0,21,-40)+STEP(Time,30,0,31,40)+STEP(Time,40,0,41,-30)+STEP(Time,50,0,51,30)",
+    "--right",
+    "STEP(Time,0,0,0.01,100)+STEP(Time,10,0,11,-30)+STEP(Time,20,0,21,20)+STEP(Time,30,0,31,-40)+STEP(Time,40,0,41,30)+STEP(Time,50,0,51,-20)",
+];
 
 fn config(name: &str) -> TrainConfig {
     let path = repo_path(&format!("configs/train/{name}.toml"));
@@ -40,14 +46,15 @@ fn committed_train_configs_are_the_presets() {
 }
 
 /// Train (configs/train/quick.toml: the honest default with a 12-particle swarm) on a
-/// short simulated run — 60 s of the seed's variable scenario from `dslv simulate`, 601
+/// short simulated run — 60 s of the excitation profile from `dslv simulate`, 601
 /// samples, 420 training pairs — then the model beats persistence on every state of the
-/// test block, `evaluate` prints the table and `predict` writes one row per sample.
+/// test block (measured skill x 0.9996, y 1.0000, θ 0.9998, vx 0.75, vy 0.26, ω 0.98),
+/// `evaluate` prints the table and `predict` writes one row per sample.
 #[test]
 fn trained_model_beats_persistence_on_every_state() {
     let dir = tempdir();
     let run = dir.path().join("run.msgpack");
-    let traj = simulated_run(dir.path(), "variable", 60);
+    let traj = simulated_run(dir.path(), &EXCITATION, 60);
     assert_eq!(traj.samples.len(), 601);
     let model = dir.path().join("model.msgpack");
     let quick = repo_path("configs/train/quick.toml");
@@ -119,7 +126,7 @@ fn trained_model_beats_persistence_on_every_state() {
 fn corrupt_model_and_bad_config_are_clear_errors() {
     let dir = tempdir();
     let run = dir.path().join("run.msgpack");
-    simulated_run(dir.path(), "constant", 6);
+    simulated_run(dir.path(), &["--scenario", "constant"], 6);
     let bad_model = dir.path().join("bad.msgpack");
     std::fs::write(&bad_model, b"\x93\x01\x02").expect("written");
     let r = fails_in(
