@@ -106,7 +106,10 @@ pub fn simulate_each(
         if let Some(forces) = config.drive_forces(left, right, t) {
             return Ok(Command::Forces(forces));
         }
-        let (l, r) = (config.belt_speed(left.eval(t)), config.belt_speed(right.eval(t)));
+        let (l, r) = (
+            config.belt_speed(left.eval(t)),
+            config.belt_speed(right.eval(t)),
+        );
         if l.0.is_finite() && r.0.is_finite() {
             Ok(Command::Speeds(l, r))
         } else {

@@ -176,7 +176,10 @@ mod tests {
         let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs");
         let file = Scenario::load(&root.join("scenarios/variable_force.toml")).expect("file");
         let mut want = Scenario::named("variable").expect("variable");
-        assert!(want.config.drive.unit.is_speed(), "built-in scenarios read speeds");
+        assert!(
+            want.config.drive.unit.is_speed(),
+            "built-in scenarios read speeds"
+        );
         want.config.drive.unit = crate::DriveUnit::SprocketForceN;
         assert_eq!(file.left.source(), want.left.source());
         assert_eq!(file.right.source(), want.right.source());

@@ -44,7 +44,11 @@ fn force_reading(mut config: SimConfig) -> SimConfig {
 fn step_drive_values_reach_the_tracks_with_the_configured_unit() {
     let e = DriveExpr::parse("STEP(Time,0,0,0.01,50)").expect("parse");
     let mut c = SimConfig::default();
-    assert_eq!(c.drive.unit, DriveUnit::SprocketSpeedDegps, "the default reading");
+    assert_eq!(
+        c.drive.unit,
+        DriveUnit::SprocketSpeedDegps,
+        "the default reading"
+    );
     assert_eq!(c.drive_force(50.0), None, "a speed is not a force");
     assert_eq!(c.drive_forces(&e, &e, 1.0), None);
     c.drive.unit = DriveUnit::SprocketForceN;
