@@ -1,5 +1,5 @@
-//! Speed of the virtual prototype: one step of the default vehicle (2 × 24 shoes), and
-//! whole scenarios. The real-time factor is simulated seconds per wall second; the
+//! Speed of the virtual prototype: one step of the default vehicle (2 × 24 shoes) with
+//! drive forces and with the default speed servos, and whole scenarios. The real-time factor is simulated seconds per wall second; the
 //! `constant` scenario (180 s) should run at least 100× faster than real time on one core.
 
 use std::hint::black_box;
@@ -26,6 +26,19 @@ fn one_step(c: &mut Criterion) {
             b.iter(|| sim.step(black_box(drive)).expect("step"))
         });
     }
+    // The default speed reading: belts at 50 and 80 deg/s held by the speed servos.
+    let config = SimConfig::default();
+    let mut sim = Simulator::new(&config).expect("default config");
+    let (left, right) = (config.belt_speed(50.0), config.belt_speed(80.0));
+    for _ in 0..1000 {
+        sim.step_speeds(left, right).expect("warm-up");
+    }
+    group.bench_function("2x24_shoes_speed_servo", |b| {
+        b.iter(|| {
+            sim.step_speeds(black_box(left), black_box(right))
+                .expect("step")
+        })
+    });
     group.finish();
 }
 
