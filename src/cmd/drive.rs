@@ -75,9 +75,9 @@ pub struct Args {
 /// How custom `--left/--right` expressions are read.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 pub enum ExprUnit {
-    /// Track force \[N\]: torque mode.
+    /// Track force in N: torque mode.
     Force,
-    /// Sprocket speed \[deg/s\]: velocity mode.
+    /// Sprocket speed in deg/s: velocity mode.
     Speed,
 }
 

@@ -5,16 +5,23 @@
 //! beat persistence (x(t + 1) = x(t)) on every one of the six states.
 //!
 //! The two recordings:
-//! - **training**: the `variable` scenario (seed section 4.2: drives 50 N / 100 N growing by
-//!   30 N over 0.1-20 s), [`TRAIN_S`] seconds, so the training block (the first
-//!   [`TRAIN_FRACTION`] of it) covers the whole force ramp;
+//! - **training**: the `variable` scenario (seed section 4.2: drives 50 / 100 growing by
+//!   30 over 0.1-20 s), [`TRAIN_S`] seconds, so the training block (the first
+//!   [`TRAIN_FRACTION`] of it) covers the whole ramp;
 //! - **evaluation**: the same profile with its ramp stretched from 20 s to 25 s
-//!   (`STEP(Time,0.1,0,25,30)`), [`EVAL_S`] seconds. Not the identical series: the forces
-//!   and the velocities it passes through differ at every instant, but they stay inside the
-//!   training range (a slower ramp reaches lower forces, a lower speed peak and less turning
-//!   in the same time), which a learned model needs: the inputs include cos θ and sin θ
-//!   (the water current has a fixed direction), so the evaluation run must not turn further
-//!   than the training run.
+//!   (`STEP(Time,0.1,0,25,30)`), [`EVAL_S`] seconds. Not the identical series: the drive
+//!   values and the velocities it passes through differ at every instant, but they stay
+//!   inside the training range (a slower ramp reaches lower values, a lower speed peak and
+//!   less turning in the same time), which a learned model needs: the inputs include cos θ
+//!   and sin θ (the water current has a fixed direction), so the evaluation run must not
+//!   turn further than the training run.
+//!
+//! Both runs read the values as sprocket speeds in deg/s (the scenario's reading, and the
+//! default `--unit speed` of the custom evaluation profile): the gateway runs cyclic
+//! synchronous velocity and the recordings carry the drives' servo forces (torque actual).
+//! One VM run under that reading (host load ~1.6, 58 and 1 of 1249 / 1000 cycles without
+//! fresh feedback) gave skills x 0.9999, y 0.9998, θ 0.9999, vx 0.978, vy 0.958, ω 0.990
+//! (the force reading's earlier run: 0.67, 0.54, 0.93, 0.95, 0.76, 0.92).
 //!
 //! Each recording gets a fresh `dslv emulate`, so both start at rest at the origin (the
 //! emulator keeps its vehicle's pose between gateway runs).
@@ -53,7 +60,7 @@ const ITERATIONS: i64 = 4;
 /// C ≤ 100 every state's skill varied by < 0.15 over swarm seeds 1-5 (host, same data).
 const C_MAX: f64 = 100.0;
 /// Share of the training recording in its training block: the block must contain the
-/// end of the ramp (20 s of 25 s), or the model never sees the top forces.
+/// end of the ramp (20 s of 25 s), or the model never sees the top speeds and forces.
 const TRAIN_FRACTION: f64 = 0.9;
 /// The model's step [s]; both recordings are resampled to it (linear interpolation).
 ///

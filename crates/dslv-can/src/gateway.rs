@@ -1,6 +1,6 @@
 //! The CANopen master and gateway: boot, configure and enable the two track drives, run
-//! the torque cycle, estimate the state, and stop safely. Sans-I/O: frames and time go
-//! in, frames and samples come out, so tests drive time explicitly.
+//! the torque or velocity cycle, estimate the state, and stop safely. Sans-I/O: frames and
+//! time go in, frames and samples come out, so tests drive time explicitly.
 
 use std::f64::consts::TAU;
 use std::fmt;
