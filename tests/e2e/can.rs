@@ -166,24 +166,26 @@ fn loopback_variable_scenario_holds_the_commanded_sprocket_speeds_and_spirals() 
     let s = Scenario::named("variable").expect("the variable scenario");
     assert!(s.config.drive.unit.is_speed());
     // After the 0.01 s start step (and the servo's first acceleration), every sample's
-    // belt speeds are the commanded ones, through the ramp.
+    // belt speeds are the commanded ones, through the ramp. The speed sampled at a SYNC was
+    // reached under the command sent one cycle earlier, at or after the previous sample
+    // (cycles without feedback leave gaps on a loaded host): on the monotonic ramp it lies
+    // between the commands at the two sample times.
     let mut checked = 0;
-    for x in t.samples.iter().filter(|x| x.t.0 >= 0.2) {
+    for w in t.samples.windows(2).filter(|w| w[0].t.0 >= 0.2) {
+        let (prev, x) = (&w[0], &w[1]);
         let tracks = x.tracks.expect("track telemetry");
-        let want_l = s.config.belt_speed(s.left.eval(x.t.0)).0;
-        let want_r = s.config.belt_speed(s.right.eval(x.t.0)).0;
-        assert!(
-            (tracks.left.belt_speed.0 - want_l).abs() < BELT_SPEED_TOL_MPS,
-            "t {}: left {} vs {want_l}",
-            x.t.0,
-            tracks.left.belt_speed.0
-        );
-        assert!(
-            (tracks.right.belt_speed.0 - want_r).abs() < BELT_SPEED_TOL_MPS,
-            "t {}: right {} vs {want_r}",
-            x.t.0,
-            tracks.right.belt_speed.0
-        );
+        for (side, got, expr) in [
+            ("left", tracks.left.belt_speed.0, &s.left),
+            ("right", tracks.right.belt_speed.0, &s.right),
+        ] {
+            let a = s.config.belt_speed(expr.eval(prev.t.0)).0;
+            let b = s.config.belt_speed(expr.eval(x.t.0)).0;
+            assert!(
+                got > a.min(b) - BELT_SPEED_TOL_MPS && got < a.max(b) + BELT_SPEED_TOL_MPS,
+                "t {}: {side} belt {got} m/s, commanded {a}..{b}",
+                x.t.0
+            );
+        }
         // The recorded drive is the servo force the drives reported (torque actual).
         for f in [x.drive.left.0, x.drive.right.0] {
             assert!(f.is_finite() && f.abs() <= SERVO_FORCE_LIMIT_N, "{x:?}");

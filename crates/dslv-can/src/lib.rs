@@ -2,6 +2,11 @@
 //! SocketCAN or an in-process loopback bus, with an emulated vehicle for tests and
 //! hardware-in-the-loop runs.
 //!
+//! The gateway commands the drives' torque (cyclic synchronous or profile torque, from
+//! track forces) or their velocity (cyclic synchronous velocity, from belt speeds), as the
+//! [`DriveProfile`] and `drive.command` ([`CommandMode`]) say; the emulated drives follow
+//! either through a [`Plant`] stepped by [`PlantCommand`].
+//!
 //! The protocol parts ([`Gateway`], [`VehicleEmulator`], [`SdoClient`]) are sans-I/O:
 //! frames and the current time go in, frames come out, so tests drive time explicitly.
 //! [`run_drive`] and [`run_emulator`] put them on a real bus in real time.
