@@ -109,10 +109,14 @@ struct Rig {
     gateway_alive: bool,
     /// Frames of the emulated vehicle that never reach the bus (a cut wire, a dead node).
     drop: Option<DropRule>,
+    /// Frames of the emulated vehicle replaced on the way (a drive that answers otherwise).
+    rewrite: Option<RewriteRule>,
 }
 
 /// Which of the emulated vehicle's frames are lost, by time and frame.
 type DropRule = Box<dyn Fn(Duration, &Frame) -> bool>;
+/// What the bus carries instead of one of the emulated vehicle's frames.
+type RewriteRule = Box<dyn Fn(&Frame) -> Frame>;
 
 impl Rig {
     /// The rig with the torque profile: 300 N left, 500 N right after 0.1 s.
@@ -158,6 +162,7 @@ impl Rig {
             sent_by_gateway: Vec::new(),
             gateway_alive: true,
             drop: None,
+            rewrite: None,
         };
         rig.emu_send(out);
         rig
@@ -168,6 +173,7 @@ impl Rig {
             if self.drop.as_ref().is_some_and(|d| d(self.now, &f)) {
                 continue;
             }
+            let f = self.rewrite.as_ref().map_or(f, |r| r(&f));
             let _ = self.emu_bus.send(&f);
         }
     }
@@ -1335,6 +1341,40 @@ fn every_safety_stop_path_also_stops_velocity_mode_safely() {
         rig.run_for(Duration::from_millis(300));
         rig.assert_safe_state(&report);
     }
+}
+
+#[test]
+fn a_drive_without_cyclic_synchronous_velocity_fails_setup_with_its_sdo_abort() {
+    let mut rig = Rig::velocity(&velocity_cfg(), &[], None);
+    // The right drive refuses 0x6060 = 9 as a real drive without CSV does: the write's
+    // acknowledgement becomes abort 0x06090030 "value range of parameter exceeded".
+    rig.rewrite = Some(Box::new(|f: &Frame| {
+        if f.id() == 0x582 && f.data()[..4] == [0x60, 0x60, 0x60, 0x00] {
+            Frame::new(0x582, &[0x80, 0x60, 0x60, 0x00, 0x30, 0x00, 0x09, 0x06]).unwrap()
+        } else {
+            *f
+        }
+    }));
+    let report = rig.run_until_done(Duration::from_secs(3));
+    match &report.reason {
+        StopReason::SetupFailed(CanError::SdoAbort {
+            node,
+            index: 0x6060,
+            code,
+            ..
+        }) => {
+            assert_eq!(node.get(), 2);
+            assert_eq!(code.0, 0x0609_0030);
+        }
+        r => panic!("{r:?}"),
+    }
+    assert!(
+        report.reason.to_string().contains("value range of parameter exceeded"),
+        "{}",
+        report.reason
+    );
+    assert!(rig.velocities(2).is_empty(), "never enabled");
+    rig.assert_safe_state(&report);
 }
 
 #[test]
