@@ -1369,7 +1369,10 @@ fn a_drive_without_cyclic_synchronous_velocity_fails_setup_with_its_sdo_abort() 
         r => panic!("{r:?}"),
     }
     assert!(
-        report.reason.to_string().contains("value range of parameter exceeded"),
+        report
+            .reason
+            .to_string()
+            .contains("value range of parameter exceeded"),
         "{}",
         report.reason
     );
