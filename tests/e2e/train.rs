@@ -48,7 +48,7 @@ fn committed_train_configs_are_the_presets() {
 /// Train (configs/train/quick.toml: the honest default with a 12-particle swarm) on a
 /// short simulated run — 60 s of the excitation profile from `dslv simulate`, 601
 /// samples, 420 training pairs — then the model beats persistence on every state of the
-/// test block (measured skill x 0.9996, y 1.0000, θ 0.9998, vx 0.75, vy 0.26, ω 0.98),
+/// test block (measured skill x 0.9986, y 1.0000, θ 0.9995, vx 0.78, vy 0.23, ω 0.97),
 /// `evaluate` prints the table and `predict` writes one row per sample.
 #[test]
 fn trained_model_beats_persistence_on_every_state() {

@@ -71,12 +71,12 @@ pub struct TrainConfig {
 
 impl Default for TrainConfig {
     /// The honest default: increments from rotation-invariant inputs, scaling from the
-    /// training block, forward-chaining fitness with 3 folds, a log-scale box with ε
+    /// training block's quartiles, forward-chaining fitness with 3 folds, a log-scale box with ε
     /// capped, a ring swarm of 40 particles for 30 iterations.
     fn default() -> Self {
         Self {
             features: FeatureSet::Increments,
-            scaling: Scaling::TrainBlock,
+            scaling: Scaling::TrainBlockQuartiles,
             train_fraction: 0.7,
             fitness: FitnessMode::default(),
             search: SearchBox::default(),

@@ -25,12 +25,17 @@ pub(crate) const SET_INTERVAL_TOL: f64 = 0.01;
 #[serde(rename_all = "kebab-case")]
 pub enum Scaling {
     /// Minimum and maximum from the training block only: the test block stays unseen, so
-    /// its scaled values may leave \[0, 1\]. The honest default.
-    #[default]
+    /// its scaled values may leave \[0, 1\].
     TrainBlock,
     /// Minimum and maximum from the whole series, test block included (the seed paper
     /// normalises before splitting). Leaks the test block's range into the model.
     WholeSeries,
+    /// The training block's lower and upper quartiles map to 0 and 1 (values beyond them
+    /// scale beyond \[0, 1\]): a short burst of large values (the start-up transient of a
+    /// run) does not squeeze the rest of the block into a sliver of the unit interval.
+    /// The test block stays unseen. The honest default.
+    #[default]
+    TrainBlockQuartiles,
 }
 
 /// Per-column min-max scaling to \[0, 1\]; a constant column maps to 0.
@@ -55,6 +60,41 @@ impl MinMaxScaler {
             if !min[j].is_finite() || !max[j].is_finite() {
                 min[j] = 0.0;
                 max[j] = 0.0;
+            }
+        }
+        Self { min, max }
+    }
+
+    /// Fits the scaler to the lower and upper quartiles of each column of rows of `dim`
+    /// columns (non-finite values ignored); a column whose quartiles coincide falls back
+    /// to its minimum and maximum.
+    pub(crate) fn fit_quartiles<'a>(
+        rows: impl IntoIterator<Item = &'a [f64]> + Clone,
+        dim: usize,
+    ) -> Self {
+        let full = Self::fit(rows.clone(), dim);
+        let mut min = full.min.clone();
+        let mut max = full.max.clone();
+        for j in 0..dim {
+            let mut col: Vec<f64> = rows
+                .clone()
+                .into_iter()
+                .filter_map(|r| r.get(j).copied())
+                .filter(|v| v.is_finite())
+                .collect();
+            if col.len() < 4 {
+                continue;
+            }
+            col.sort_by(f64::total_cmp);
+            let q = |p: f64| {
+                let at = p * (col.len() - 1) as f64;
+                let (i, f) = (at.floor() as usize, at.fract());
+                col[i] + f * (col[(i + 1).min(col.len() - 1)] - col[i])
+            };
+            let (lo, hi) = (q(0.25), q(0.75));
+            if hi > lo {
+                min[j] = lo;
+                max[j] = hi;
             }
         }
         Self { min, max }
@@ -258,11 +298,23 @@ pub(crate) fn training_set(
     } else {
         &pairs
     };
-    let input_scaler = MinMaxScaler::fit(
-        fit_on.iter().map(|p| p.input.as_slice()),
-        features.input_len(),
-    );
-    let target_scaler = MinMaxScaler::fit(fit_on.iter().map(|p| p.target.as_slice()), 6);
+    let (input_scaler, target_scaler) = if scaling == Scaling::TrainBlockQuartiles {
+        (
+            MinMaxScaler::fit_quartiles(
+                fit_on.iter().map(|p| p.input.as_slice()),
+                features.input_len(),
+            ),
+            MinMaxScaler::fit_quartiles(fit_on.iter().map(|p| p.target.as_slice()), 6),
+        )
+    } else {
+        (
+            MinMaxScaler::fit(
+                fit_on.iter().map(|p| p.input.as_slice()),
+                features.input_len(),
+            ),
+            MinMaxScaler::fit(fit_on.iter().map(|p| p.target.as_slice()), 6),
+        )
+    };
     let x = pairs
         .iter()
         .map(|p| input_scaler.scale_row(&p.input))
@@ -512,6 +564,53 @@ pub(crate) mod tests {
         assert_eq!(s.unscale(0, 0.5), 2.0);
         assert_eq!(s.scale(1, 5.0), 0.0);
         assert_eq!(s.unscale(1, 0.0), 5.0);
+    }
+
+    #[test]
+    fn quartile_scaler_maps_the_quartiles_to_the_unit_interval_and_ignores_a_burst() {
+        // 0, 1, ..., 99 with a burst of 5 huge values at the start (a start-up transient).
+        let mut col: Vec<f64> = (0..100).map(f64::from).collect();
+        for v in col.iter_mut().take(5) {
+            *v = 1e6;
+        }
+        let rows: Vec<Vec<f64>> = col.iter().map(|v| vec![*v, 7.0, f64::NAN]).collect();
+        let q = MinMaxScaler::fit_quartiles(rows.iter().map(|r| r.as_slice()), 3);
+        let m = MinMaxScaler::fit(rows.iter().map(|r| r.as_slice()), 3);
+        // Linear-interpolated quartiles of the 100 values: 29.75 and 79.25 (the burst
+        // replaces 0..4, so the sorted list is 5..99 then five 1e6).
+        assert!((q.min()[0] - 29.75).abs() < 1e-12, "{:?}", q.min());
+        assert!((q.max()[0] - 79.25).abs() < 1e-12, "{:?}", q.max());
+        assert_eq!(q.scale(0, 29.75), 0.0);
+        assert_eq!(q.scale(0, 79.25), 1.0);
+        assert!(
+            q.scale(0, 1e6) > 1.0,
+            "values beyond the quartiles leave [0, 1]"
+        );
+        assert_eq!(q.unscale(0, q.scale(0, 50.0)), 50.0);
+        // Min-max puts all the steady values into the bottom 1e-4 of [0, 1].
+        assert!(m.scale(0, 99.0) < 1e-4);
+        // A constant column and an all-NaN column fall back to min-max (constant → 0).
+        assert_eq!(q.scale(1, 7.0), 0.0);
+        assert_eq!((q.min()[2], q.max()[2]), (0.0, 0.0));
+    }
+
+    #[test]
+    fn quartile_scaling_is_fitted_on_the_training_block_only() {
+        let a = skid_steer(200, 0.1, 50.0, 80.0, 0.0);
+        let k = split_index(200, 0.7);
+        let q = training_set(
+            std::slice::from_ref(&a),
+            FeatureSet::Paper,
+            Scaling::TrainBlockQuartiles,
+            0.7,
+        )
+        .unwrap();
+        let train_x: Vec<f64> = a.samples[..k - 1].iter().map(|s| s.state.x.0).collect();
+        let rows: Vec<Vec<f64>> = train_x.iter().map(|v| vec![*v]).collect();
+        let want = MinMaxScaler::fit_quartiles(rows.iter().map(|r| r.as_slice()), 1);
+        assert_eq!(q.input_scaler.min()[0], want.min()[0]);
+        assert_eq!(q.input_scaler.max()[0], want.max()[0]);
+        assert_eq!(Scaling::default(), Scaling::TrainBlockQuartiles);
     }
 
     #[test]
