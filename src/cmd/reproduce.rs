@@ -292,7 +292,16 @@ pub fn run(args: Args) -> Result<()> {
         }
         experiments.push(ExperimentResult {
             name: name.into(),
-            description: description.into(),
+            description: format!(
+                "{description}; drive values read as {} (docs/modelling.md)",
+                match scenario.config.drive.unit {
+                    dslv_sim::DriveUnit::SprocketSpeedDegps =>
+                        "sprocket speeds in deg/s held by speed servos, whose forces are the recorded drive forces",
+                    dslv_sim::DriveUnit::SprocketForceN => "track forces in N",
+                    dslv_sim::DriveUnit::SprocketTorqueNm => "sprocket torques in N·m",
+                    dslv_sim::DriveUnit::SprocketTorqueNmm => "sprocket torques in N·mm",
+                }
+            ),
             left: scenario.left.source().to_string(),
             right: scenario.right.source().to_string(),
             duration_s: duration.0,
@@ -401,13 +410,18 @@ fn state_results(evaluation: &Evaluation, train: &TrainReport) -> Vec<StateResul
         .collect()
 }
 
-/// Which way the drives turn the vehicle at one sample: +1 left (the right track pushes
-/// harder), −1 right, 0 straight (within a part in a million of the run's largest
-/// difference).
-fn turn_sign(d: f64, scale: f64) -> i8 {
-    if d > 1e-6 * scale {
+/// Share of the run's largest |ω| below which a sample counts as going straight (the
+/// start-up rocking and the current's modulation stay below it).
+const STRAIGHT_OMEGA_FRACTION: f64 = 0.05;
+
+/// Which way the vehicle turns at one sample from its yaw rate `omega`: +1 left, −1 right,
+/// 0 straight (|ω| within [`STRAIGHT_OMEGA_FRACTION`] of the run's largest, `scale`). The
+/// yaw rate, not the drive forces: under the speed reading the recorded forces are the
+/// servos' and swing both ways while the hull rocks at the start of a run.
+fn turn_sign(omega: f64, scale: f64) -> i8 {
+    if omega > STRAIGHT_OMEGA_FRACTION * scale {
         1
-    } else if d < -1e-6 * scale {
+    } else if omega < -STRAIGHT_OMEGA_FRACTION * scale {
         -1
     } else {
         0
@@ -423,7 +437,7 @@ fn turn_name(sign: i8) -> &'static str {
 }
 
 /// Notes on the fitness folds: a forward-chaining fold whose validation chunk has the
-/// drives turning a way its fit chunks never do (the prototype's reversal) scores
+/// vehicle turning a way its fit chunks never do (the prototype's reversal) scores
 /// extrapolation to a regime the fold never saw.
 fn fold_notes(config: &TrainConfig, trajectory: &Trajectory) -> Vec<String> {
     let FitnessMode::ForwardChaining { folds } = config.fitness else {
@@ -438,12 +452,13 @@ fn fold_notes(config: &TrainConfig, trajectory: &Trajectory) -> Vec<String> {
     }
     let scale = s
         .iter()
-        .map(|x| (x.drive.right.0 - x.drive.left.0).abs())
+        .map(|x| x.state.omega.0.abs())
+        .filter(|w| w.is_finite())
         .fold(0.0, f64::max);
     let signs = |range: std::ops::Range<usize>| -> Vec<i8> {
         let mut v: Vec<i8> = s[range]
             .iter()
-            .map(|x| turn_sign(x.drive.right.0 - x.drive.left.0, scale))
+            .map(|x| turn_sign(x.state.omega.0, scale))
             .filter(|&d| d != 0)
             .collect();
         v.sort_unstable();
@@ -466,7 +481,7 @@ fn fold_notes(config: &TrainConfig, trajectory: &Trajectory) -> Vec<String> {
         let new_names: Vec<&str> = unseen.iter().map(|&d| turn_name(d)).collect();
         notes.push(format!(
             "fitness fold {i} of {folds} (forward chaining) fits on {:.1}–{:.1} s, where the \
-             drives only turn {}, and validates on {:.1}–{:.1} s, where they also turn {}: \
+             vehicle only turns {}, and validates on {:.1}–{:.1} s, where it also turns {}: \
              that fold scores extrapolation to a turn it never saw, and the fitness (the mean \
              of the folds' MSEs) includes it, so the swarm favours hyperparameters that \
              extrapolate into the other turn over ones that fit well inside the training \
@@ -566,21 +581,19 @@ mod tests {
         assert_eq!(m[1].config.fitness, TrainConfig::default().fitness);
     }
 
-    fn run_with_drives(
-        n: usize,
-        left: impl Fn(f64) -> f64,
-        right: impl Fn(f64) -> f64,
-    ) -> Trajectory {
+    /// A run whose yaw rate is `omega(t)`, with drive forces that swing both ways (as the
+    /// speed servos' do at a start) so that only ω can tell the turn.
+    fn run_with_yaw(n: usize, omega: impl Fn(f64) -> f64) -> Trajectory {
         use dslv_types::{DriveForces, Newtons, Sample, Source, TrajectoryMeta, VehicleState};
         let mut tr = Trajectory::new(TrajectoryMeta::new(Source::Simulation, "test"));
         for i in 0..n {
             let t = i as f64 * 0.1;
             tr.samples.push(Sample {
                 t: Seconds(t),
-                state: VehicleState::from_array([0.0; 6]),
+                state: VehicleState::from_array([0.0, 0.0, 0.0, 0.2, 0.0, omega(t)]),
                 drive: DriveForces {
-                    left: Newtons(left(t)),
-                    right: Newtons(right(t)),
+                    left: Newtons(500.0 * (7.0 * t).sin()),
+                    right: Newtons(-500.0 * (7.0 * t).sin()),
                 },
                 tracks: None,
             });
@@ -593,26 +606,21 @@ mod tests {
         // The prototype: left turn until 25 s, then right; 100 s, 70 % training block,
         // forward chaining with 3 folds: fold 1 fits on 0-17.5 s and validates on
         // 17.5-35.0 s, across the reversal; folds 2 and 3 have seen both turns.
-        let tr = run_with_drives(
-            1001,
-            |t| if t < 25.0 { 50.0 } else { 80.0 },
-            |t| if t < 25.0 { 80.0 } else { 50.0 },
-        );
+        // A small wobble at the start (the rocking hull) does not count as a right turn.
+        let tr = run_with_yaw(1001, |t| match t {
+            t if t < 2.0 => -0.002,
+            t if t < 25.0 => 0.1,
+            _ => -0.1,
+        });
         let notes = fold_notes(&TrainConfig::default(), &tr);
         assert_eq!(notes.len(), 1, "{notes:?}");
         assert!(notes[0].starts_with("fitness fold 1 of 3"), "{}", notes[0]);
-        assert!(notes[0].contains("only turn left") && notes[0].contains("also turn right"));
+        assert!(notes[0].contains("only turns left") && notes[0].contains("also turns right"));
         // A steady turn, or a fitness without folds, has nothing to note.
-        let steady = run_with_drives(1001, |_| 50.0, |_| 80.0);
+        let steady = run_with_yaw(1001, |_| 0.1);
         assert!(fold_notes(&TrainConfig::default(), &steady).is_empty());
         assert!(fold_notes(&TrainConfig::paper(), &tr).is_empty());
-        assert!(
-            fold_notes(
-                &TrainConfig::default(),
-                &run_with_drives(3, |_| 0.0, |_| 1.0)
-            )
-            .is_empty()
-        );
+        assert!(fold_notes(&TrainConfig::default(), &run_with_yaw(3, |_| 0.1)).is_empty());
     }
 
     #[test]
