@@ -60,9 +60,9 @@ fn scenario_run_writes_msgpack_and_csv_and_prints_a_summary() {
 #[test]
 fn custom_drives_and_overrides_are_honoured() {
     let dir = tempdir();
-    ok_in(
-        dir.path(),
-        &[
+    // 1 s of both tracks at STEP(Time,0,0,0.01,60), with `extra` options, into `out`.
+    let custom = |extra: &[&str], out: &str| {
+        let mut args = vec![
             "simulate",
             "--left",
             "STEP(Time,0,0,0.01,60)",
@@ -70,15 +70,13 @@ fn custom_drives_and_overrides_are_honoured() {
             "STEP(Time,0,0,0.01,60)",
             "--duration",
             "1",
-            "--dt-ms",
-            "2",
-            "--seed",
-            "7",
-            "-o",
-            "c.msgpack",
-        ],
-    );
-    let t = Trajectory::read(dir.path().join("c.msgpack")).expect("read");
+        ];
+        args.extend_from_slice(extra);
+        args.extend_from_slice(&["-o", out]);
+        ok_in(dir.path(), &args);
+        Trajectory::read(dir.path().join(out)).expect("read")
+    };
+    let t = custom(&["--dt-ms", "2", "--seed", "7"], "c.msgpack");
     assert_eq!(t.len(), 11);
     assert_eq!(t.meta.seed, Some(7));
     assert!(
@@ -95,23 +93,7 @@ fn custom_drives_and_overrides_are_honoured() {
 
     // The force reading records the expression's value as the drive force.
     let force = repo_path("configs/vehicle/force_drive.toml");
-    ok_in(
-        dir.path(),
-        &[
-            "simulate",
-            "--left",
-            "STEP(Time,0,0,0.01,60)",
-            "--right",
-            "STEP(Time,0,0,0.01,60)",
-            "--duration",
-            "1",
-            "--config",
-            s(&force),
-            "-o",
-            "f.msgpack",
-        ],
-    );
-    let t = Trajectory::read(dir.path().join("f.msgpack")).expect("read");
+    let t = custom(&["--config", s(&force)], "f.msgpack");
     assert_eq!(t.samples[10].drive.left.0, 60.0);
 }
 

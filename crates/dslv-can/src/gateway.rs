@@ -33,6 +33,15 @@ pub const MODE_CSV: i8 = 9;
 /// CiA 402 device profile number in the low 16 bits of 0x1000.
 const PROFILE_402: u32 = 402;
 
+/// `v` clamped to ±`max`; a non-finite value becomes 0 (the safe command).
+fn clamp_finite(v: f64, max: f64) -> f64 {
+    if v.is_finite() {
+        v.clamp(-max, max)
+    } else {
+        0.0
+    }
+}
+
 /// The two belt speeds a velocity-mode profile commands \[m/s\] (positive = forward).
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct BeltSpeeds {
@@ -1388,16 +1397,9 @@ impl Gateway {
     /// forces the sent values mean (what the recording stores).
     fn torque_targets(&self, raw: DriveForces) -> ([i32; 2], bool, Option<DriveForces>) {
         let max = self.cfg.drive.max_track_force_n;
-        let clamp = |f: f64| {
-            if f.is_finite() {
-                f.clamp(-max, max)
-            } else {
-                0.0
-            }
-        };
         let forces = DriveForces {
-            left: Newtons(clamp(raw.left.0)),
-            right: Newtons(clamp(raw.right.0)),
+            left: Newtons(clamp_finite(raw.left.0, max)),
+            right: Newtons(clamp_finite(raw.right.0, max)),
         };
         let mut clamped = forces != raw;
         let pms = [
@@ -1419,14 +1421,10 @@ impl Gateway {
     /// The recorded forces come later, from the drives' torque actual.
     fn velocity_targets(&self, raw: BeltSpeeds) -> ([i32; 2], bool, Option<DriveForces>) {
         let max = self.cfg.drive.max_belt_speed_mps;
-        let clamp = |v: f64| {
-            if v.is_finite() {
-                v.clamp(-max, max)
-            } else {
-                0.0
-            }
-        };
-        let speeds = [clamp(raw.left.0), clamp(raw.right.0)];
+        let speeds = [
+            clamp_finite(raw.left.0, max),
+            clamp_finite(raw.right.0, max),
+        ];
         let mut clamped = speeds[0] != raw.left.0 || speeds[1] != raw.right.0;
         let mut targets = [0i32; 2];
         for (i, v) in speeds.into_iter().enumerate() {

@@ -396,6 +396,23 @@ fn window_radius(traj: &Trajectory, t0: f64, t1: f64) -> f64 {
     v / w
 }
 
+/// Radii of curvature over the consecutive `width`-second windows numbered `windows`.
+fn window_radii(traj: &Trajectory, width: f64, windows: std::ops::Range<usize>) -> Vec<f64> {
+    windows
+        .map(|k| window_radius(traj, width * k as f64, width * (k + 1) as f64))
+        .collect()
+}
+
+/// The radii over the five 5 s windows of 0–25 s (the variable drives' 0.1–20 s ramp),
+/// each checked to exceed the one before by more than `growth_min`.
+fn assert_ramp_widens(traj: &Trajectory, growth_min: f64) -> Vec<f64> {
+    let ramp = window_radii(traj, 5.0, 0..5);
+    for w in ramp.windows(2) {
+        assert!(w[1] > w[0] * (1.0 + growth_min), "ramp R {ramp:?}");
+    }
+    ramp
+}
+
 /// The mechanism by which the variable drives could widen the spiral of Figure 10b, alone:
 /// when the yaw balance is set by a rate-dependent resistance (here only the hydrodynamic
 /// yaw drag, no lateral soil shear, no current), the yaw rate follows the constant drive
@@ -414,15 +431,8 @@ fn radius_follows_the_drive_ramp_when_a_rate_dependent_yaw_resistance_dominates(
     c.tracks.lateral_shear_factor = 0.0;
     c.water.yaw_drag_nms2 = 2000.0;
     let traj = simulate(&c, &s.left, &s.right, Seconds(60.0), &mut |_| {}).expect("run");
-    let ramp: Vec<f64> = (0..5)
-        .map(|k| window_radius(&traj, 5.0 * k as f64, 5.0 * (k + 1) as f64))
-        .collect();
-    for w in ramp.windows(2) {
-        assert!(w[1] > w[0] * (1.0 + RAMP_GROWTH_MIN), "ramp R {ramp:?}");
-    }
-    let plateau: Vec<f64> = (3..6)
-        .map(|k| window_radius(&traj, 10.0 * k as f64, 10.0 * (k + 1) as f64))
-        .collect();
+    let ramp = assert_ramp_widens(&traj, RAMP_GROWTH_MIN);
+    let plateau = window_radii(&traj, 10.0, 3..6);
     for r in &plateau {
         assert!(
             rel_err(*r, plateau[0]) < PLATEAU_REL_TOL && *r > ramp[4],
@@ -551,15 +561,8 @@ fn variable_scenario_spiral_widens_through_the_ramp_then_holds() {
     let s = Scenario::named("variable").expect("variable");
     assert!(s.config.drive.unit.is_speed(), "the scenario reads speeds");
     let traj = simulate(&s.config, &s.left, &s.right, s.duration, &mut |_| {}).expect("run");
-    let ramp: Vec<f64> = (0..5)
-        .map(|k| window_radius(&traj, 5.0 * k as f64, 5.0 * (k + 1) as f64))
-        .collect();
-    for w in ramp.windows(2) {
-        assert!(w[1] > w[0] * (1.0 + RAMP_GROWTH_MIN), "ramp R {ramp:?}");
-    }
-    let after: Vec<f64> = (2..12)
-        .map(|k| window_radius(&traj, 10.0 * k as f64, 10.0 * (k + 1) as f64))
-        .collect();
+    let ramp = assert_ramp_widens(&traj, RAMP_GROWTH_MIN);
+    let after = window_radii(&traj, 10.0, 2..12);
     for r in &after {
         assert!(
             *r > after[0] * (1.0 - PLATEAU_SHRINK_TOL) && *r > ramp[2],
