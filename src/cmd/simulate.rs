@@ -31,10 +31,12 @@ pub struct Args {
     /// Named scenario (constant, variable, prototype) or a scenario TOML file.
     #[arg(long, conflicts_with_all = ["left", "right"])]
     pub scenario: Option<String>,
-    /// Left (inner) track drive expression, e.g. 'STEP(Time,0,0,0.01,50)'.
+    /// Left (inner) track drive expression, e.g. 'STEP(Time,0,0,0.01,50)'. Its values are
+    /// read by the config's drive.unit: sprocket speed in deg/s by default (held by the speed
+    /// servo), track force in N with --config configs/vehicle/force_drive.toml.
     #[arg(long, requires = "right", allow_hyphen_values = true)]
     pub left: Option<String>,
-    /// Right (outer) track drive expression.
+    /// Right (outer) track drive expression, read like --left.
     #[arg(long, requires = "left", allow_hyphen_values = true)]
     pub right: Option<String>,
     /// Run length \[s\] (default: the scenario's, or 60 s for --left/--right).
