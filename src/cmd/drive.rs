@@ -8,11 +8,11 @@ use std::time::Duration;
 
 use anyhow::{Context, Result, bail};
 use dslv_can::{
-    BeltSpeedProfile, BeltSpeeds, BusSpec, DriveOptions, DriveProfile, DriveReport, ExprProfile,
-    ExprReading, GatewayConfig, LoopbackHub, Phase, SocketCanBus, StopReason,
+    BeltSpeeds, BusSpec, CommandMode, DriveOptions, DriveProfile, DriveReport, ExprProfile,
+    ExprReading, GatewayConfig, LoopbackHub, Phase, Setpoint, SocketCanBus, StopReason,
 };
-use dslv_sim::Scenario;
-use dslv_types::{DriveExpr, DriveForces, Seconds};
+use dslv_sim::{Scenario, SimConfig};
+use dslv_types::{DriveExpr, Seconds};
 use indicatif::{ProgressBar, ProgressStyle};
 
 use crate::cmd::emulate;
@@ -115,6 +115,35 @@ fn print_report(report: &DriveReport, record: &std::path::Path) {
     );
 }
 
+/// A named scenario's drives read by the scenario's own `drive.unit`: belt speeds by its
+/// sprocket under the speed reading (velocity mode), track forces otherwise (torque mode).
+struct ScenarioProfile {
+    config: SimConfig,
+    left: DriveExpr,
+    right: DriveExpr,
+}
+
+impl DriveProfile for ScenarioProfile {
+    fn mode(&self) -> CommandMode {
+        if self.config.drive.unit.is_speed() {
+            CommandMode::Velocity
+        } else {
+            CommandMode::Torque
+        }
+    }
+
+    fn setpoint(&mut self, t: Seconds) -> Setpoint {
+        let (c, t) = (&self.config, t.0);
+        match c.drive_forces(&self.left, &self.right, t) {
+            Some(forces) => Setpoint::Forces(forces),
+            None => Setpoint::BeltSpeeds(BeltSpeeds {
+                left: c.belt_speed(self.left.eval(t)),
+                right: c.belt_speed(self.right.eval(t)),
+            }),
+        }
+    }
+}
+
 /// Run `dslv drive`; the exit code tells how the run ended.
 pub fn run(args: Args) -> Result<ExitCode> {
     let spec = BusSpec::parse(&args.bus)?;
@@ -131,30 +160,21 @@ pub fn run(args: Args) -> Result<ExitCode> {
     };
     let (profile, name, default_duration, reading): (Box<dyn DriveProfile>, _, _, String) =
         match &scenario {
-            Some(s) if s.config.drive.unit.is_speed() => {
-                // Sprocket speeds in deg/s as belt speeds, by the scenario's own sprocket.
-                let c = s.config.clone();
-                let (l, r) = (s.left.clone(), s.right.clone());
-                let p = BeltSpeedProfile(move |t: Seconds| BeltSpeeds {
-                    left: c.belt_speed(l.eval(t.0)),
-                    right: c.belt_speed(r.eval(t.0)),
-                });
-                let why = format!(
-                    "scenario {} reads its drive values as sprocket speeds (deg/s)",
-                    s.name
-                );
-                (Box::new(p), s.name.clone(), Some(s.duration.0), why)
-            }
             Some(s) => {
-                // Force and torque readings: forces by the scenario's own drive unit.
-                let c = s.config.clone();
-                let (l, r) = (s.left.clone(), s.right.clone());
-                let p = move |t: Seconds| {
-                    // Some for every reading but the speed one, handled above.
-                    c.drive_forces(&l, &r, t.0)
-                        .unwrap_or(DriveForces::default())
+                let p = ScenarioProfile {
+                    config: s.config.clone(),
+                    left: s.left.clone(),
+                    right: s.right.clone(),
                 };
-                let why = format!("scenario {} reads its drive values as track forces", s.name);
+                let why = match p.mode() {
+                    CommandMode::Velocity => format!(
+                        "scenario {} reads its drive values as sprocket speeds (deg/s)",
+                        s.name
+                    ),
+                    CommandMode::Torque => {
+                        format!("scenario {} reads its drive values as track forces", s.name)
+                    }
+                };
                 (Box::new(p), s.name.clone(), Some(s.duration.0), why)
             }
             None => {
