@@ -1,6 +1,7 @@
 //! Shared types of the `dslv` toolkit for deep-sea tracked vehicles.
 //!
-//! Vehicle states and drive forces in SI units, trajectories with their metadata and
+//! Vehicle states and the drive vocabulary (track commands, how a profile's numbers are
+//! read) in SI units, trajectories with their metadata and
 //! files (MessagePack and CSV), and drive profile expressions in RecurDyn's syntax.
 //! Every other `dslv` crate speaks these types.
 //!
@@ -33,6 +34,7 @@
 //! ```
 
 mod csv;
+mod drive;
 mod error;
 mod expr;
 mod files;
@@ -42,6 +44,9 @@ mod trajectory;
 mod units;
 
 pub use csv::{CSV_COLUMNS, CSV_HEADER, TRACK_COLUMNS};
+pub use drive::{
+    BeltSpeeds, CommandMode, DriveProgram, DriveReading, NonFiniteDrive, TrackCommand,
+};
 pub use error::TypesError;
 pub use expr::{DriveExpr, ExprError, step, step5};
 pub use files::{Format, write_atomic};
