@@ -1,6 +1,8 @@
 //! CSV import and export of trajectories.
 //!
-//! A file is optional `# key: value` metadata comment lines, then the header
+//! dslv writes the header on the first line and no metadata (it goes to the MessagePack
+//! file, or to a sidecar `run.csv.meta` when asked for). It reads optional leading
+//! `# key: value` metadata comment lines (older files), then the header
 //! `t_s,x_m,y_m,theta_rad,vx_mps,vy_mps,omega_radps,f_left_n,f_right_n`, optionally followed
 //! by the eight track columns of [`TRACK_COLUMNS`], then one row per sample. Numbers are
 //! written in Rust's shortest round-trip form, so CSV ↔ MessagePack keeps every `f64`.
@@ -11,8 +13,8 @@ use std::path::Path;
 use crate::error::TypesError;
 use crate::state::{DriveForces, VehicleState};
 use crate::trajectory::{
-    PoseSource, Sample, Source, TRAJECTORY_FORMAT_VERSION, TrackPair, TrackTelemetry, Trajectory,
-    TrajectoryMeta,
+    OLDEST_READABLE_FORMAT_VERSION, PoseSource, Sample, Source, TRAJECTORY_FORMAT_VERSION,
+    TrackPair, TrackTelemetry, Trajectory, TrajectoryMeta,
 };
 use crate::units::{Metres, MetresPerSecond, Newtons, Radians, Seconds};
 
@@ -107,10 +109,10 @@ pub(crate) fn fmt_f64(out: &mut String, v: f64) {
     let _ = write!(out, "{v:?}");
 }
 
-/// Encodes a trajectory as CSV text.
-pub(crate) fn encode(traj: &Trajectory) -> String {
-    let m = &traj.meta;
-    let mut out = String::with_capacity(128 + traj.samples.len() * 160);
+/// The metadata as `# key: value` lines, the syntax of a metadata sidecar (and of the
+/// comment lines older dslv versions wrote above the header).
+pub(crate) fn encode_meta(m: &TrajectoryMeta) -> String {
+    let mut out = String::with_capacity(256);
     let _ = writeln!(out, "# format_version: {TRAJECTORY_FORMAT_VERSION}");
     let _ = writeln!(out, "# source: {}", source_name(m.source));
     let _ = writeln!(out, "# scenario: {}", escape(&m.scenario));
@@ -126,6 +128,22 @@ pub(crate) fn encode(traj: &Trajectory) -> String {
     if let Some(c) = &m.config {
         let _ = writeln!(out, "# config: {}", escape(c));
     }
+    out
+}
+
+/// The metadata sidecar of a CSV trajectory: `run.csv` → `run.csv.meta`. Written when
+/// asked for; read, when it exists, for a CSV that has no metadata lines of its own.
+pub fn metadata_sidecar_path(csv: &Path) -> std::path::PathBuf {
+    let mut name = csv.as_os_str().to_os_string();
+    name.push(".meta");
+    std::path::PathBuf::from(name)
+}
+
+/// Encodes a trajectory as CSV text: the header on the first line, then one row per
+/// sample, so that any CSV reader opens it as it is. The metadata is not in it (see
+/// [`encode_meta`] for the sidecar).
+pub(crate) fn encode(traj: &Trajectory) -> String {
+    let mut out = String::with_capacity(128 + traj.samples.len() * 160);
     let with_tracks = traj.samples.iter().any(|s| s.tracks.is_some());
     out.push_str(CSV_HEADER);
     if with_tracks {
@@ -184,6 +202,7 @@ fn parse_meta(path: &Path, bytes: &[u8]) -> Result<(TrajectoryMeta, usize, u64),
     };
     let mut offset = 0usize;
     let mut line_no = 0u64;
+    let mut seen: Vec<String> = Vec::new();
     while offset < bytes.len() && bytes[offset] == b'#' {
         line_no += 1;
         let end = bytes[offset..]
@@ -207,10 +226,30 @@ fn parse_meta(path: &Path, bytes: &[u8]) -> Result<(TrajectoryMeta, usize, u64),
                 expected: expected.to_string(),
                 found: value.to_string(),
             };
+            const KEYS: [&str; 7] = [
+                "format_version",
+                "source",
+                "scenario",
+                "sample_interval_s",
+                "seed",
+                "created_unix_s",
+                "config",
+            ];
+            if KEYS.contains(&key) {
+                if seen.iter().any(|k| k == key) {
+                    return Err(bad(
+                        "each metadata key once (it was given on an earlier line)",
+                    ));
+                }
+                seen.push(key.to_string());
+            }
             match key {
                 "format_version" => {
                     let v: u64 = value.parse().map_err(|_| bad("an unsigned integer"))?;
-                    if v != u64::from(TRAJECTORY_FORMAT_VERSION) {
+                    if !(u64::from(OLDEST_READABLE_FORMAT_VERSION)
+                        ..=u64::from(TRAJECTORY_FORMAT_VERSION))
+                        .contains(&v)
+                    {
                         return Err(TypesError::UnsupportedVersion {
                             path: path.to_path_buf(),
                             place: format!("line {line_no}"),
@@ -247,12 +286,45 @@ fn parse_meta(path: &Path, bytes: &[u8]) -> Result<(TrajectoryMeta, usize, u64),
         }
         offset = next;
     }
+    meta.check(path)?;
     Ok((meta, offset, line_no))
 }
 
 /// Decodes CSV bytes into a trajectory.
 pub(crate) fn decode(path: &Path, bytes: &[u8]) -> Result<Trajectory, TypesError> {
-    let (meta, offset, comment_lines) = parse_meta(path, bytes)?;
+    decode_with_sidecar(path, bytes, None)
+}
+
+/// Decodes CSV bytes; `sidecar` (its path and bytes) gives the metadata when the CSV has
+/// no metadata lines of its own.
+pub(crate) fn decode_with_sidecar(
+    path: &Path,
+    bytes: &[u8],
+    sidecar: Option<(&Path, &[u8])>,
+) -> Result<Trajectory, TypesError> {
+    let (mut meta, offset, comment_lines) = parse_meta(path, bytes)?;
+    if comment_lines == 0
+        && let Some((side_path, side_bytes)) = sidecar
+    {
+        let stem_scenario = meta.scenario.clone();
+        let (side_meta, consumed, _) = parse_meta(side_path, side_bytes)?;
+        if consumed < side_bytes.len()
+            && side_bytes[consumed..]
+                .iter()
+                .any(|b| !b.is_ascii_whitespace())
+        {
+            return Err(TypesError::Corrupt {
+                path: side_path.to_path_buf(),
+                place: format!("byte {consumed}"),
+                expected: "only `# key: value` metadata lines".into(),
+                detail: "other text follows them".into(),
+            });
+        }
+        meta = side_meta;
+        if meta.scenario.is_empty() {
+            meta.scenario = stem_scenario;
+        }
+    }
     let mut rdr = csv::ReaderBuilder::new()
         .has_headers(false)
         .flexible(true)
@@ -464,7 +536,9 @@ mod tests {
     fn round_trip_keeps_values_and_metadata_exactly() {
         for tracks in [false, true] {
             let t = traj(5, tracks);
-            let text = encode(&t);
+            // The metadata lines older versions wrote above the header (and the sidecar's
+            // syntax) carry every field exactly.
+            let text = encode_meta(&t.meta) + &encode(&t);
             let back = decode(p(), text.as_bytes()).unwrap();
             assert_eq!(back, t, "{text}");
             assert!(back.samples[2].state.theta.0.is_sign_negative());
@@ -474,10 +548,46 @@ mod tests {
     #[test]
     fn header_is_exactly_the_documented_one() {
         let text = encode(&traj(1, false));
-        assert!(text.lines().any(|l| l == CSV_HEADER), "{text}");
+        assert_eq!(text.lines().next(), Some(CSV_HEADER), "{text}");
         let text = encode(&traj(1, true));
         let want = format!("{CSV_HEADER},{}", TRACK_COLUMNS.join(","));
-        assert!(text.lines().any(|l| l == want), "{text}");
+        assert_eq!(text.lines().next(), Some(want.as_str()), "{text}");
+        assert!(!text.contains('#'), "no comment lines: {text}");
+    }
+
+    #[test]
+    fn sidecar_carries_the_metadata_of_a_plain_csv() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("run.csv");
+        let t = traj(3, true);
+        t.write(&path).unwrap();
+        let plain = Trajectory::read(&path).unwrap();
+        assert_eq!(plain.samples, t.samples);
+        assert_ne!(plain.meta, t.meta, "a plain CSV has no metadata");
+        t.write_csv_with_sidecar(&path).unwrap();
+        assert_eq!(
+            std::fs::read_to_string(&path).unwrap().lines().next(),
+            Some(format!("{CSV_HEADER},{}", TRACK_COLUMNS.join(",")).as_str())
+        );
+        assert!(metadata_sidecar_path(&path).exists());
+        assert_eq!(Trajectory::read(&path).unwrap(), t);
+    }
+
+    #[test]
+    fn repeated_metadata_key_is_an_error_naming_the_line() {
+        let text = format!("# format_version: 2\n# format_version: 1\n{CSV_HEADER}\n");
+        let e = decode(p(), text.as_bytes()).unwrap_err();
+        assert!(matches!(e, TypesError::BadCell { line: 2, .. }), "{e}");
+        assert!(e.to_string().contains("once"), "{e}");
+    }
+
+    #[test]
+    fn impossible_sample_interval_is_an_error() {
+        for v in ["-0.1", "0", "NaN"] {
+            let text = format!("# sample_interval_s: {v}\n{CSV_HEADER}\n");
+            let e = decode(p(), text.as_bytes()).unwrap_err();
+            assert!(matches!(e, TypesError::BadMetadata { .. }), "{v}: {e}");
+        }
     }
 
     #[test]
@@ -594,10 +704,10 @@ mod tests {
 
     #[test]
     fn other_format_version_is_rejected() {
-        let text = format!("# format_version: 2\n{CSV_HEADER}\n");
+        let text = format!("# format_version: 9\n{CSV_HEADER}\n");
         let e = decode(p(), text.as_bytes()).unwrap_err();
         assert!(
-            matches!(e, TypesError::UnsupportedVersion { found: 2, .. }),
+            matches!(e, TypesError::UnsupportedVersion { found: 9, .. }),
             "{e}"
         );
         assert!(e.to_string().contains("line 1"));
@@ -668,7 +778,8 @@ mod tests {
             let mut t = traj(0, false);
             t.meta.scenario = scenario.replace(['\n', '\r'], " ");
             t.meta.config = Some(config);
-            let back = decode(p(), encode(&t).as_bytes()).unwrap();
+            let text = encode_meta(&t.meta) + &encode(&t);
+            let back = decode(p(), text.as_bytes()).unwrap();
             prop_assert_eq!(back.meta, t.meta);
         }
     }

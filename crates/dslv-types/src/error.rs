@@ -50,17 +50,43 @@ pub enum TypesError {
         /// The version this build reads and writes.
         expected: u32,
     },
-    /// The file ends inside a header or record.
-    #[error("{}: {place}: file ends inside {what} ({available} bytes left): expected a complete {what}", .path.display())]
+    /// The file ends inside a header or record, or a version 2 file has no end record.
+    #[error("{}: {place}: the file ends inside {what} ({available} bytes of it present): it was cut short{hint}", .path.display())]
     Truncated {
         /// The file.
         path: PathBuf,
         /// Byte offset and record index where the incomplete part starts.
         place: String,
-        /// What was being read: `the header` or `a sample record`.
+        /// What was being read: `the header`, `a sample record` or `the end record`.
         what: &'static str,
         /// Bytes present after the last complete part.
         available: u64,
+        /// What the user can do about it (empty when nothing can be recovered).
+        hint: &'static str,
+    },
+    /// The file's end record holds another checksum than its contents: bytes were changed
+    /// after it was written.
+    #[error("{}: the checksum does not match the contents (stored CRC-32 {expected:#010x}, computed {actual:#010x}): the file was changed or damaged after it was written", .path.display())]
+    ChecksumMismatch {
+        /// The file.
+        path: PathBuf,
+        /// The CRC-32 stored in the file.
+        expected: u32,
+        /// The CRC-32 of the contents.
+        actual: u32,
+    },
+    /// Metadata that cannot describe a trajectory (a sample interval that is not a
+    /// positive number, ...).
+    #[error("{}: metadata {field} = {value}: expected {expected}", .path.display())]
+    BadMetadata {
+        /// The file.
+        path: PathBuf,
+        /// The metadata field, as in the CSV comment (`sample_interval_s`).
+        field: &'static str,
+        /// The value found.
+        value: String,
+        /// What the field must be.
+        expected: &'static str,
     },
     /// Bytes that do not decode as what the format prescribes.
     #[error("{}: {place}: expected {expected}: {detail}", .path.display())]

@@ -47,15 +47,49 @@ impl Trajectory {
         let path = path.as_ref();
         let format = Format::of(path)?;
         let bytes = read_bytes(path)?;
-        Self::decode(path, format, &bytes)
+        match format {
+            Format::Csv => Self::decode_csv(path, &bytes),
+            Format::MessagePack => Self::decode(path, format, &bytes),
+        }
     }
 
-    /// Decodes a file's bytes in `format`; `path` only names the file in errors.
+    /// Decodes a file's bytes in `format`; `path` only names the file in errors (no
+    /// metadata sidecar is read).
     pub fn decode(path: &Path, format: Format, bytes: &[u8]) -> Result<Self, TypesError> {
         match format {
             Format::MessagePack => crate::msgpack::decode(path, bytes, false).map(|(t, _)| t),
             Format::Csv => crate::csv::decode(path, bytes),
         }
+    }
+
+    /// A CSV file's trajectory, with the metadata of its sidecar (`run.csv.meta`) when the
+    /// CSV has none of its own and the sidecar exists.
+    fn decode_csv(path: &Path, bytes: &[u8]) -> Result<Self, TypesError> {
+        let side = crate::csv::metadata_sidecar_path(path);
+        match std::fs::read(&side) {
+            Ok(side_bytes) => {
+                crate::csv::decode_with_sidecar(path, bytes, Some((&side, &side_bytes)))
+            }
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => crate::csv::decode(path, bytes),
+            Err(e) => Err(TypesError::io(&side, "read the metadata sidecar", e)),
+        }
+    }
+
+    /// Writes the trajectory as CSV to `path` and its metadata to the sidecar
+    /// `path.meta` (both atomically), so that reading the CSV back gives the metadata too.
+    pub fn write_csv_with_sidecar(&self, path: impl AsRef<Path>) -> Result<(), TypesError> {
+        let path = path.as_ref();
+        if Format::of(path)? != Format::Csv {
+            return Err(TypesError::InvalidArgument(format!(
+                "{}: expected the extension .csv",
+                path.display()
+            )));
+        }
+        write_atomic(path, crate::csv::encode(self).as_bytes())?;
+        write_atomic(
+            &crate::csv::metadata_sidecar_path(path),
+            crate::csv::encode_meta(&self.meta).as_bytes(),
+        )
     }
 
     /// Reads a trajectory like [`Trajectory::read`], but drops an incomplete last record
@@ -68,7 +102,7 @@ impl Trajectory {
         let bytes = read_bytes(path)?;
         match format {
             Format::MessagePack => crate::msgpack::decode(path, &bytes, true),
-            Format::Csv => crate::csv::decode(path, &bytes).map(|t| (t, None)),
+            Format::Csv => Self::decode_csv(path, &bytes).map(|t| (t, None)),
         }
     }
 

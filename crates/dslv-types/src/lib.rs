@@ -26,9 +26,15 @@
 //! }
 //! traj.validate()?;
 //! let dir = tempfile::tempdir()?;
+//! traj.write(dir.path().join("demo.msgpack"))?;
+//! assert_eq!(Trajectory::read(dir.path().join("demo.msgpack"))?, traj);
+//! // A CSV holds the samples only (header on the first line); its metadata goes to a
+//! // sidecar `demo.csv.meta` when asked for.
 //! traj.write(dir.path().join("demo.csv"))?;
 //! let back = Trajectory::read(dir.path().join("demo.csv"))?;
-//! assert_eq!(back, traj);
+//! assert_eq!(back.samples, traj.samples);
+//! traj.write_csv_with_sidecar(dir.path().join("demo.csv"))?;
+//! assert_eq!(Trajectory::read(dir.path().join("demo.csv"))?, traj);
 //! assert_eq!(back.resample(Seconds(0.25))?.len(), 9);
 //! # Ok::<(), Box<dyn std::error::Error>>(())
 //! ```
@@ -43,18 +49,18 @@ mod state;
 mod trajectory;
 mod units;
 
-pub use csv::{CSV_COLUMNS, CSV_HEADER, TRACK_COLUMNS};
+pub use csv::{CSV_COLUMNS, CSV_HEADER, TRACK_COLUMNS, metadata_sidecar_path};
 pub use drive::{
     BeltSpeeds, CommandMode, DriveProgram, DriveReading, NonFiniteDrive, TrackCommand,
 };
 pub use error::TypesError;
 pub use expr::{DriveExpr, ExprError, step, step5};
 pub use files::{Format, write_atomic};
-pub use msgpack::{TRAJECTORY_MAGIC, TrajectoryWriter, TruncatedTail};
+pub use msgpack::{TRAJECTORY_MAGIC, TrajectoryWriter, TruncatedTail, partial_path};
 pub use state::{DriveForces, VehicleState};
 pub use trajectory::{
-    ColumnRange, Gap, PoseSource, Sample, Source, TRAJECTORY_FORMAT_VERSION, TrackPair,
-    TrackTelemetry, Trajectory, TrajectoryMeta,
+    ColumnRange, Gap, OLDEST_READABLE_FORMAT_VERSION, PoseSource, Sample, Source,
+    TRAJECTORY_FORMAT_VERSION, TrackPair, TrackTelemetry, Trajectory, TrajectoryMeta,
 };
 pub use units::{
     Metres, MetresPerSecond, NewtonMetres, Newtons, Radians, RadiansPerSecond, Seconds,

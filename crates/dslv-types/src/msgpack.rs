@@ -1,4 +1,5 @@
-//! The native trajectory file: MessagePack with a header, then one record per sample.
+//! The native trajectory file: MessagePack with a header, then one record per sample, then
+//! an end record.
 //!
 //! Layout (see `docs/formats.md`):
 //! 1. the 8 magic bytes `DSLVTRAJ`;
@@ -6,10 +7,13 @@
 //! 3. the [`TrajectoryMeta`], a MessagePack map with named fields;
 //! 4. zero or more [`Sample`] records, each a MessagePack array
 //!    `[t, [x, y, theta, vx, vy, omega], [f_left, f_right], tracks]` where `tracks` is nil or
-//!    `[[belt_speed, slip, sinkage, sprocket_angle] (left), [...] (right)]`.
+//!    `[[belt_speed, slip, sinkage, sprocket_angle] (left), [...] (right)]`;
+//! 5. (version 2) the end record: MessagePack nil, then `[records, crc32]`: the number of
+//!    sample records and the CRC-32 (IEEE) of every byte before the nil.
 //!
 //! Records are self-delimiting, so a recorder can append them one at a time and a file cut
-//! short by a crash ends inside at most one record.
+//! short by a crash ends inside at most one record and has no end record. Version 1 files
+//! have no end record and are read as before.
 
 use std::fs::File;
 use std::io::{Cursor, Write};
@@ -18,29 +22,43 @@ use std::path::{Path, PathBuf};
 use serde::Deserialize;
 
 use crate::error::TypesError;
-use crate::trajectory::{Sample, TRAJECTORY_FORMAT_VERSION, Trajectory, TrajectoryMeta};
+use crate::trajectory::{
+    OLDEST_READABLE_FORMAT_VERSION, Sample, TRAJECTORY_FORMAT_VERSION, Trajectory, TrajectoryMeta,
+};
 
 /// The magic bytes every native trajectory file starts with.
 pub const TRAJECTORY_MAGIC: &[u8; 8] = b"DSLVTRAJ";
+
+/// The MessagePack nil that opens the end record (a sample record is an array).
+const END_MARKER: u8 = 0xc0;
 
 /// What [`Trajectory::read_recovering`] dropped from the end of a file cut short.
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub struct TruncatedTail {
     /// Index the incomplete record would have had (= number of complete records kept).
     pub record: usize,
-    /// Byte offset where the incomplete record starts.
+    /// Byte offset where the incomplete record starts (the file's length when only the
+    /// end record is missing).
     pub offset: u64,
-    /// Number of bytes dropped.
+    /// Number of bytes dropped (0 when only the end record is missing).
     pub dropped_bytes: u64,
 }
 
 impl std::fmt::Display for TruncatedTail {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        write!(
-            f,
-            "dropped an incomplete record {} at byte {} ({} bytes); kept {} complete records",
-            self.record, self.offset, self.dropped_bytes, self.record
-        )
+        if self.dropped_bytes == 0 {
+            write!(
+                f,
+                "the file has no end record (the recording was cut short); kept its {} complete records",
+                self.record
+            )
+        } else {
+            write!(
+                f,
+                "dropped an incomplete record {} at byte {} ({} bytes); kept {} complete records",
+                self.record, self.offset, self.dropped_bytes, self.record
+            )
+        }
     }
 }
 
@@ -80,18 +98,40 @@ fn encode_sample(buf: &mut Vec<u8>, s: &Sample) {
         .unwrap_or_else(|e| unreachable!("encoding a sample into memory: {e}"));
 }
 
-/// Encodes a whole trajectory in the native format.
-pub(crate) fn encode(traj: &Trajectory) -> Vec<u8> {
-    let mut buf = encode_header(&traj.meta);
-    buf.reserve(traj.samples.len() * 90);
-    for s in &traj.samples {
-        encode_sample(&mut buf, s);
-    }
+/// Length of the end record: nil, a 2-array marker, uint64 count, uint32 CRC.
+const END_RECORD_LEN: usize = 16;
+
+/// The end record for `records` sample records whose file so far hashes to `crc`, in
+/// fixed-width MessagePack (`0xc0 0x92 0xcf <u64> 0xce <u32>`, big-endian) so that its
+/// length does not depend on the values.
+fn encode_end(records: usize, crc: u32) -> [u8; END_RECORD_LEN] {
+    let mut buf = [0u8; END_RECORD_LEN];
+    buf[0] = END_MARKER;
+    buf[1] = 0x92;
+    buf[2] = 0xcf;
+    buf[3..11].copy_from_slice(&(records as u64).to_be_bytes());
+    buf[11] = 0xce;
+    buf[12..].copy_from_slice(&crc.to_be_bytes());
     buf
 }
 
-/// Decodes a native file's bytes. With `recover`, an incomplete last record is dropped
-/// and reported instead of being an error.
+/// Encodes a whole trajectory in the native format, end record included.
+pub(crate) fn encode(traj: &Trajectory) -> Vec<u8> {
+    let mut buf = encode_header(&traj.meta);
+    buf.reserve(traj.samples.len() * 90 + 16);
+    for s in &traj.samples {
+        encode_sample(&mut buf, s);
+    }
+    let crc = crc32fast::hash(&buf);
+    buf.extend_from_slice(&encode_end(traj.samples.len(), crc));
+    buf
+}
+
+/// The hint a truncation error gives for sample data that `--recover` can keep.
+const RECOVER_HINT: &str = "; the complete records before it can be kept with --recover (dataset info/convert, train, evaluate, predict)";
+
+/// Decodes a native file's bytes. With `recover`, an incomplete last record (or a missing
+/// end record) is dropped and reported instead of being an error.
 pub(crate) fn decode(
     path: &Path,
     bytes: &[u8],
@@ -105,6 +145,7 @@ pub(crate) fn decode(
                 place: "byte 0".into(),
                 what: "the header",
                 available: bytes.len() as u64,
+                hint: "",
             });
         }
         return Err(TypesError::BadMagic {
@@ -129,6 +170,7 @@ pub(crate) fn decode(
                 place: format!("byte {start}"),
                 what: "the header",
                 available: bytes.len() as u64 - start,
+                hint: "",
             }
         } else {
             TypesError::Corrupt {
@@ -143,7 +185,9 @@ pub(crate) fn decode(
         Ok(v) => v,
         Err(e) => return Err(header_err(8, e, "the format version (an unsigned integer)")),
     };
-    if version != u64::from(TRAJECTORY_FORMAT_VERSION) {
+    if !(u64::from(OLDEST_READABLE_FORMAT_VERSION)..=u64::from(TRAJECTORY_FORMAT_VERSION))
+        .contains(&version)
+    {
         return Err(TypesError::UnsupportedVersion {
             path: path_buf(),
             place: "byte 8".into(),
@@ -151,18 +195,42 @@ pub(crate) fn decode(
             expected: TRAJECTORY_FORMAT_VERSION,
         });
     }
+    let has_end_record = version >= 2;
     let meta_start = de.position();
     let mut meta = match TrajectoryMeta::deserialize(&mut de) {
         Ok(m) => m,
         Err(e) => return Err(header_err(meta_start, e, "the trajectory metadata map")),
     };
-    meta.format_version = TRAJECTORY_FORMAT_VERSION;
+    // The version is the one in the file's header, whatever the map says.
+    meta.format_version = version as u32;
+    meta.check(path)?;
     let mut samples = Vec::new();
     let total = bytes.len() as u64;
     let mut tail = None;
     loop {
         let start = de.position();
         if start >= total {
+            if has_end_record {
+                if recover {
+                    tail = Some(TruncatedTail {
+                        record: samples.len(),
+                        offset: start,
+                        dropped_bytes: 0,
+                    });
+                    break;
+                }
+                return Err(TypesError::Truncated {
+                    path: path_buf(),
+                    place: format!("byte {start}, after record {}", samples.len()),
+                    what: "the end record",
+                    available: 0,
+                    hint: RECOVER_HINT,
+                });
+            }
+            break;
+        }
+        if has_end_record && bytes[start as usize] == END_MARKER {
+            check_end(path, bytes, start, samples.len(), recover).map(|t| tail = t)?;
             break;
         }
         match Sample::deserialize(&mut de) {
@@ -182,6 +250,7 @@ pub(crate) fn decode(
                     place: format!("byte {start}, record {}", samples.len()),
                     what: "a sample record",
                     available: total - start,
+                    hint: RECOVER_HINT,
                 });
             }
             Err(e) => {
@@ -197,13 +266,89 @@ pub(crate) fn decode(
     Ok((Trajectory { meta, samples }, tail))
 }
 
+/// Checks the end record at `start`: the record count, the checksum, and that nothing
+/// follows it. An end record cut short is a truncation (kept with `recover`).
+fn check_end(
+    path: &Path,
+    bytes: &[u8],
+    start: u64,
+    records: usize,
+    recover: bool,
+) -> Result<Option<TruncatedTail>, TypesError> {
+    let corrupt = |expected: &str, detail: String| TypesError::Corrupt {
+        path: path.to_path_buf(),
+        place: format!("byte {start} (end record, after record {records})"),
+        expected: expected.to_string(),
+        detail,
+    };
+    let mut de = rmp_serde::Deserializer::new(Cursor::new(bytes));
+    de.get_mut().set_position(start + 1);
+    let (count, crc) = match <(u64, u32)>::deserialize(&mut de) {
+        Ok(v) => v,
+        Err(e) if is_eof(&e) => {
+            if recover {
+                return Ok(Some(TruncatedTail {
+                    record: records,
+                    offset: start,
+                    dropped_bytes: bytes.len() as u64 - start,
+                }));
+            }
+            return Err(TypesError::Truncated {
+                path: path.to_path_buf(),
+                place: format!("byte {start}, after record {records}"),
+                what: "the end record",
+                available: bytes.len() as u64 - start,
+                hint: RECOVER_HINT,
+            });
+        }
+        Err(e) => return Err(corrupt("the end record [records, crc32]", e.to_string())),
+    };
+    let end = de.position();
+    if end != bytes.len() as u64 {
+        return Err(corrupt(
+            "the end of the file after the end record",
+            format!("{} more bytes follow", bytes.len() as u64 - end),
+        ));
+    }
+    if count != records as u64 {
+        return Err(corrupt(
+            "the end record's count to match the records read",
+            format!("it says {count} records, the file holds {records}"),
+        ));
+    }
+    let actual = crc32fast::hash(&bytes[..start as usize]);
+    if actual != crc {
+        return Err(TypesError::ChecksumMismatch {
+            path: path.to_path_buf(),
+            expected: crc,
+            actual,
+        });
+    }
+    Ok(None)
+}
+
+/// The name a recording has while it is written, and keeps when the run fails or is
+/// interrupted: `run.msgpack` → `run.partial.msgpack`.
+pub fn partial_path(target: &Path) -> PathBuf {
+    let stem = target
+        .file_stem()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_else(|| "recording".into());
+    target.with_file_name(format!("{stem}.partial.msgpack"))
+}
+
 /// A crash-safe streaming recorder of a native (`.msgpack`) trajectory file.
 ///
-/// [`TrajectoryWriter::create`] writes the header; each [`TrajectoryWriter::append`] writes
-/// one complete record with a single write to the operating system, so if the process dies
-/// the file holds every appended sample except at most a partly written last one, which
-/// [`Trajectory::read_recovering`] drops. Appends are checked: time must be finite and
-/// strictly increasing and every value finite, so the file always validates.
+/// The recording is written to [`partial_path`] beside the target (`run.partial.msgpack`
+/// for `run.msgpack`), so an existing file at the target is untouched until the run
+/// succeeds: [`TrajectoryWriter::finish`] writes the end record, syncs and renames the
+/// recording over the target; [`TrajectoryWriter::keep_partial`] (a failed or interrupted
+/// run) writes the end record and leaves the recording under its partial name. Each
+/// [`TrajectoryWriter::append`] writes one complete record with a single write to the
+/// operating system, so if the process dies the partial file holds every appended sample
+/// except at most a partly written last one, which [`Trajectory::read_recovering`] drops.
+/// Appends are checked: time must be finite and strictly increasing and every value
+/// finite, so the file always validates.
 ///
 /// ```
 /// use dslv_types::{Sample, Seconds, Source, Trajectory, TrajectoryMeta, TrajectoryWriter};
@@ -213,21 +358,26 @@ pub(crate) fn decode(
 /// for k in 0..3 {
 ///     w.append(&Sample { t: Seconds(0.1 * k as f64), ..Sample::default() })?;
 /// }
+/// assert!(!path.exists(), "the target appears only when the run succeeds");
 /// w.finish()?;
 /// assert_eq!(Trajectory::read(&path)?.len(), 3);
 /// # Ok::<(), Box<dyn std::error::Error>>(())
 /// ```
 #[derive(Debug)]
 pub struct TrajectoryWriter {
-    path: PathBuf,
+    target: PathBuf,
+    partial: PathBuf,
     file: File,
     records: usize,
     last_t: Option<f64>,
     buf: Vec<u8>,
+    crc: crc32fast::Hasher,
 }
 
 impl TrajectoryWriter {
-    /// Creates (or truncates) `path` and writes the header with `meta`.
+    /// Creates the partial recording beside `path` (truncating an earlier partial one) and
+    /// writes the header with `meta`. `path` itself is not touched until
+    /// [`TrajectoryWriter::finish`].
     ///
     /// The file must have the `.msgpack` extension.
     pub fn create(path: impl AsRef<Path>, meta: &TrajectoryMeta) -> Result<Self, TypesError> {
@@ -238,16 +388,22 @@ impl TrajectoryWriter {
                 path.display()
             )));
         }
-        let mut file =
-            File::create(path).map_err(|e| TypesError::io(path, "create for recording", e))?;
-        file.write_all(&encode_header(meta))
-            .map_err(|e| TypesError::io(path, "write the header", e))?;
+        let partial = partial_path(path);
+        let mut file = File::create(&partial)
+            .map_err(|e| TypesError::io(&partial, "create for recording", e))?;
+        let header = encode_header(meta);
+        file.write_all(&header)
+            .map_err(|e| TypesError::io(&partial, "write the header", e))?;
+        let mut crc = crc32fast::Hasher::new();
+        crc.update(&header);
         Ok(Self {
-            path: path.to_path_buf(),
+            target: path.to_path_buf(),
+            partial,
             file,
             records: 0,
             last_t: None,
             buf: Vec::with_capacity(256),
+            crc,
         })
     }
 
@@ -259,7 +415,8 @@ impl TrajectoryWriter {
         self.file
             .write_all(&self.buf)
             .and_then(|()| self.file.flush())
-            .map_err(|e| TypesError::io(&self.path, "append a sample record", e))?;
+            .map_err(|e| TypesError::io(&self.partial, "append a sample record", e))?;
+        self.crc.update(&self.buf);
         self.records += 1;
         self.last_t = Some(sample.t.0);
         Ok(())
@@ -270,17 +427,39 @@ impl TrajectoryWriter {
         self.records
     }
 
-    /// The file being written.
+    /// The file the run goes to when it succeeds.
     pub fn path(&self) -> &Path {
-        &self.path
+        &self.target
     }
 
-    /// Syncs the file to disk and closes it; returns the number of samples written.
-    pub fn finish(self) -> Result<usize, TypesError> {
+    /// The file being written (and kept if the run fails).
+    pub fn partial_path(&self) -> &Path {
+        &self.partial
+    }
+
+    fn close(&mut self) -> Result<(), TypesError> {
+        let end = encode_end(self.records, self.crc.clone().finalize());
         self.file
-            .sync_all()
-            .map_err(|e| TypesError::io(&self.path, "sync the recording to disk", e))?;
+            .write_all(&end)
+            .and_then(|()| self.file.sync_all())
+            .map_err(|e| TypesError::io(&self.partial, "finish the recording", e))
+    }
+
+    /// Writes the end record, syncs the file and renames it over the target; returns the
+    /// number of samples written.
+    pub fn finish(mut self) -> Result<usize, TypesError> {
+        self.close()?;
+        std::fs::rename(&self.partial, &self.target)
+            .map_err(|e| TypesError::io(&self.target, "replace (rename the recording to)", e))?;
         Ok(self.records)
+    }
+
+    /// Writes the end record and syncs the file but leaves it under its partial name (the
+    /// run failed or was interrupted; an older file at the target stays as it was).
+    /// Returns the partial file's path and the number of samples in it.
+    pub fn keep_partial(mut self) -> Result<(PathBuf, usize), TypesError> {
+        self.close()?;
+        Ok((self.partial.clone(), self.records))
     }
 }
 
@@ -328,6 +507,13 @@ mod tests {
         Path::new("test.msgpack")
     }
 
+    /// The bytes of `t` as a recorder leaves them when it dies before its end record.
+    fn unfinished(t: &Trajectory) -> Vec<u8> {
+        let mut bytes = encode(t);
+        bytes.truncate(bytes.len() - END_RECORD_LEN);
+        bytes
+    }
+
     #[test]
     fn encode_decode_round_trip_is_exact() {
         let t = traj(10);
@@ -358,10 +544,12 @@ mod tests {
     #[test]
     fn integer_encoded_numbers_are_read_as_floats() {
         // Another tool may write whole numbers as MessagePack integers.
-        let mut bytes = encode(&traj(0));
+        let mut bytes = unfinished(&traj(0));
         bytes.extend_from_slice(&[
             0x94, 0x05, 0x96, 1, 2, 3, 4, 5, 6, 0x92, 0x32, 0xd0, 0xce, 0xc0,
         ]);
+        let crc = crc32fast::hash(&bytes);
+        bytes.extend_from_slice(&encode_end(1, crc));
         let (t, _) = decode(p(), &bytes, false).unwrap();
         let s = t.samples[0];
         assert_eq!(s.t, Seconds(5.0));
@@ -372,20 +560,101 @@ mod tests {
 
     #[test]
     fn truncated_last_record_is_an_error_naming_the_place() {
-        let full = encode(&traj(3));
+        let full = unfinished(&traj(3));
         let cut = &full[..full.len() - 5];
         let e = decode(p(), cut, false).unwrap_err();
         let msg = e.to_string();
         assert!(matches!(e, TypesError::Truncated { .. }), "{msg}");
         assert!(msg.contains("record 2"), "{msg}");
         assert!(msg.contains("test.msgpack"), "{msg}");
+        assert!(
+            msg.contains("--recover"),
+            "the message names the way out: {msg}"
+        );
+        assert!(!msg.contains("complete the"), "{msg}");
+    }
+
+    #[test]
+    fn missing_end_record_is_a_truncation_that_recovers_every_record() {
+        let t = traj(3);
+        let bytes = unfinished(&t);
+        let e = decode(p(), &bytes, false).unwrap_err();
+        assert!(
+            matches!(
+                e,
+                TypesError::Truncated {
+                    what: "the end record",
+                    ..
+                }
+            ),
+            "{e}"
+        );
+        assert!(e.to_string().contains("--recover"), "{e}");
+        let (back, tail) = decode(p(), &bytes, true).unwrap();
+        assert_eq!(back.samples, t.samples);
+        let tail = tail.unwrap();
+        assert_eq!((tail.record, tail.dropped_bytes), (3, 0));
+        assert!(tail.to_string().contains("no end record"), "{tail}");
+    }
+
+    #[test]
+    fn a_changed_byte_is_a_checksum_error_naming_the_file() {
+        let t = traj(5);
+        let good = encode(&t);
+        let header = encode(&traj(0)).len() - END_RECORD_LEN;
+        // Change one byte of a float inside the third record: it still decodes, but not
+        // as what was written.
+        let mut bytes = good.clone();
+        let at = header + 2 * (good.len() - header - END_RECORD_LEN) / 5 + 12;
+        bytes[at] ^= 0x01;
+        let e = decode(p(), &bytes, false).unwrap_err();
+        assert!(matches!(e, TypesError::ChecksumMismatch { .. }), "{e}");
+        assert!(e.to_string().contains("test.msgpack"), "{e}");
+        // Recovering does not hide damage.
+        assert!(decode(p(), &bytes, true).is_err());
+    }
+
+    #[test]
+    fn end_record_with_a_wrong_count_or_trailing_bytes_is_corrupt() {
+        let t = traj(2);
+        let mut body = unfinished(&t);
+        let crc = crc32fast::hash(&body);
+        body.extend_from_slice(&encode_end(3, crc));
+        let e = decode(p(), &body, false).unwrap_err();
+        assert!(e.to_string().contains("it says 3 records"), "{e}");
+        let mut extra = encode(&t);
+        extra.push(0x01);
+        let e = decode(p(), &extra, true).unwrap_err();
+        assert!(e.to_string().contains("1 more bytes follow"), "{e}");
+    }
+
+    #[test]
+    fn version_1_files_without_an_end_record_still_read() {
+        let t = traj(3);
+        let mut bytes = unfinished(&t);
+        bytes[8] = 1;
+        let (back, tail) = decode(p(), &bytes, false).unwrap();
+        assert_eq!(back.samples, t.samples);
+        assert_eq!(back.meta.format_version, 1);
+        assert_eq!(tail, None);
+    }
+
+    #[test]
+    fn impossible_sample_interval_is_refused() {
+        for dt in [-0.1, 0.0, f64::NAN] {
+            let mut t = traj(1);
+            t.meta.sample_interval = Some(Seconds(dt));
+            let e = decode(p(), &encode(&t), false).unwrap_err();
+            assert!(matches!(e, TypesError::BadMetadata { .. }), "{dt}: {e}");
+            assert!(e.to_string().contains("sample_interval_s"), "{e}");
+        }
     }
 
     #[test]
     fn recovering_read_keeps_complete_records_and_reports_the_rest() {
         let t = traj(3);
-        let full = encode(&t);
-        let two = encode(&Trajectory {
+        let full = unfinished(&t);
+        let two = unfinished(&Trajectory {
             meta: t.meta.clone(),
             samples: t.samples[..2].to_vec(),
         });
@@ -400,7 +669,7 @@ mod tests {
 
     #[test]
     fn truncated_header_is_an_error_even_when_recovering() {
-        let full = encode(&traj(0));
+        let full = unfinished(&traj(0));
         for cut in [0, 4, 9, full.len() - 1] {
             let e = decode(p(), &full[..cut], true).unwrap_err();
             assert!(
@@ -433,7 +702,7 @@ mod tests {
                 e,
                 TypesError::UnsupportedVersion {
                     found: 9,
-                    expected: 1,
+                    expected: 2,
                     ..
                 }
             ),
@@ -445,7 +714,7 @@ mod tests {
     fn corrupt_record_is_an_error_with_offset_and_index() {
         let t = traj(2);
         let mut bytes = encode(&t);
-        let header = encode(&traj(0)).len();
+        let header = encode(&traj(0)).len() - END_RECORD_LEN;
         // Replace the first record's array marker by a string marker.
         bytes[header] = 0xa1;
         let e = decode(p(), &bytes, true).unwrap_err();
@@ -463,12 +732,18 @@ mod tests {
         for s in &t.samples[..3] {
             w.append(s).unwrap();
         }
-        // Not finished: what is on disk already reads back (as after a crash).
-        let mid = Trajectory::read(&path).unwrap();
+        // Not finished: the target does not exist yet, and what is on disk under the
+        // partial name already reads back with --recover (as after a crash).
+        assert!(!path.exists());
+        let partial = dir.path().join("rec.partial.msgpack");
+        assert_eq!(w.partial_path(), partial);
+        let (mid, tail) = Trajectory::read_recovering(&partial).unwrap();
         assert_eq!(mid.samples, t.samples[..3]);
+        assert_eq!(tail.map(|t| t.dropped_bytes), Some(0));
         w.append(&t.samples[3]).unwrap();
         assert_eq!(w.finish().unwrap(), 4);
         assert_eq!(Trajectory::read(&path).unwrap(), t);
+        assert!(!partial.exists(), "the partial file became the target");
     }
 
     #[test]
@@ -485,7 +760,31 @@ mod tests {
         assert!(e.to_string().contains("vx_mps is NaN"), "{e}");
         assert_eq!(w.records(), 1);
         drop(w);
-        assert_eq!(Trajectory::read(&path).unwrap().len(), 1);
+        let (back, _) = Trajectory::read_recovering(partial_path(&path)).unwrap();
+        assert_eq!(back.len(), 1);
+    }
+
+    #[test]
+    fn a_failed_run_keeps_the_old_file_and_the_partial_one() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("run.msgpack");
+        let old = traj(2);
+        old.write(&path).unwrap();
+        let mut w = TrajectoryWriter::create(&path, &traj(0).meta).unwrap();
+        w.append(&sample(0.0, false)).unwrap();
+        let (partial, n) = w.keep_partial().unwrap();
+        assert_eq!(n, 1);
+        assert_eq!(partial, dir.path().join("run.partial.msgpack"));
+        assert_eq!(
+            Trajectory::read(&path).unwrap(),
+            old,
+            "the old file is untouched"
+        );
+        assert_eq!(
+            Trajectory::read(&partial).unwrap().len(),
+            1,
+            "a kept run is complete"
+        );
     }
 
     #[test]

@@ -7,8 +7,13 @@ use crate::error::TypesError;
 use crate::state::{DriveForces, VehicleState};
 use crate::units::{Metres, MetresPerSecond, Radians, Seconds};
 
-/// The version of the trajectory file format written by this crate.
-pub const TRAJECTORY_FORMAT_VERSION: u32 = 1;
+/// The version of the trajectory file format written by this crate. Version 2 ends a
+/// MessagePack file with an end record carrying the record count and a CRC-32 of the
+/// bytes before it; version 1 files (no end record) are still read.
+pub const TRAJECTORY_FORMAT_VERSION: u32 = 2;
+
+/// The oldest trajectory format version this crate still reads.
+pub const OLDEST_READABLE_FORMAT_VERSION: u32 = 1;
 
 /// What one track reports besides the vehicle state: what the simulator computes and what
 /// a drive's encoder and sensors can tell.
@@ -102,6 +107,24 @@ impl TrajectoryMeta {
             seed: None,
             created_unix_s,
         }
+    }
+}
+
+impl TrajectoryMeta {
+    /// Checks what no trajectory can have: a sample interval that is not a finite,
+    /// positive number. `path` names the file in the error.
+    pub fn check(&self, path: &std::path::Path) -> Result<(), TypesError> {
+        if let Some(dt) = self.sample_interval
+            && !(dt.0.is_finite() && dt.0 > 0.0)
+        {
+            return Err(TypesError::BadMetadata {
+                path: path.to_path_buf(),
+                field: "sample_interval_s",
+                value: format!("{}", dt.0),
+                expected: "a finite number of seconds > 0",
+            });
+        }
+        Ok(())
     }
 }
 
