@@ -2,6 +2,11 @@
 //! over CAN. Each subcommand lives in its own module under `cmd/` and only wires
 //! configuration to library calls.
 
+// The doc comments of the CLI are its --help text, which shows units in brackets
+// ("Run length [s]"); rustdoc must not read those as links.
+#![allow(rustdoc::broken_intra_doc_links)]
+
+mod cli;
 mod cmd;
 mod report;
 
@@ -25,11 +30,13 @@ struct Cli {
 #[derive(Debug, Subcommand)]
 enum Command {
     /// Evaluate a RecurDyn drive expression over time and write `t_s,value` CSV.
+    #[command(long_about = cmd::profile::LONG_ABOUT)]
     Profile(cmd::profile::Args),
     /// Inspect or convert trajectory files (MessagePack and CSV).
     #[command(subcommand)]
     Dataset(cmd::dataset::Command),
     /// Reproduce the seed paper's section 4: simulate, train both methods, write a report.
+    #[command(long_about = cmd::reproduce::LONG_ABOUT)]
     Reproduce(cmd::reproduce::Args),
     /// Learn a six-SVR motion model (PSO-tuned ε-SVRs) from trajectories.
     Train(cmd::train::Args),
@@ -38,6 +45,7 @@ enum Command {
     /// Write a motion model's one-step or free-run predictions along a trajectory as CSV.
     Predict(cmd::predict::Args),
     /// Simulate the vehicle on a named scenario or two drive expressions; write the trajectory.
+    #[command(long_about = cmd::simulate::LONG_ABOUT)]
     Simulate(cmd::simulate::Args),
     /// A general ε-SVR regressor for any CSV (fit, predict), the same solver as `train`.
     #[command(subcommand)]
@@ -52,13 +60,16 @@ enum Command {
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
-    if let Err(e) = init_logging(&cli.log_level) {
+    if let Err(e) = cli::logging::init(&cli.log_level) {
         eprintln!("error: {e:#}");
-        return ExitCode::from(2);
+        return ExitCode::from(cli::EXIT_USAGE);
     }
     let result = match cli.command {
         Command::Profile(a) => cmd::profile::run(a),
-        Command::Dataset(c) => cmd::dataset::run(c),
+        Command::Dataset(c) => match cmd::dataset::run(c) {
+            Ok(code) => return code,
+            Err(e) => Err(e),
+        },
         Command::Reproduce(a) => cmd::reproduce::run(a),
         Command::Train(a) => cmd::train::run(a),
         Command::Evaluate(a) => cmd::evaluate::run(a),
@@ -78,18 +89,7 @@ fn main() -> ExitCode {
             for cause in e.chain().skip(1) {
                 eprintln!("  caused by: {cause}");
             }
-            ExitCode::FAILURE
+            ExitCode::from(cli::EXIT_FAILURE)
         }
     }
-}
-
-fn init_logging(level: &str) -> anyhow::Result<()> {
-    let filter = tracing_subscriber::EnvFilter::try_new(level)
-        .map_err(|e| anyhow::anyhow!("--log-level {level:?} is not a valid filter: {e}"))?;
-    tracing_subscriber::fmt()
-        .with_env_filter(filter)
-        .with_writer(std::io::stderr)
-        .with_target(false)
-        .init();
-    Ok(())
 }

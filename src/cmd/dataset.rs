@@ -2,9 +2,13 @@
 
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
+use std::process::ExitCode;
 
 use anyhow::{Context, Result, bail};
-use dslv_types::Trajectory;
+use dslv_types::{PoseSource, Source, Trajectory};
+
+use crate::cli;
+use crate::cli::files::{self, FilePlan};
 
 /// Inspect or convert trajectory files.
 #[derive(Debug, clap::Subcommand)]
@@ -43,41 +47,47 @@ pub struct ConvertArgs {
     /// Drop an incomplete last record of the input instead of failing.
     #[arg(long)]
     pub recover: bool,
+    /// With a .csv output: also write the metadata to the sidecar OUTPUT.meta, which dslv
+    /// reads back with the CSV (a CSV itself holds the header and the rows only).
+    #[arg(long)]
+    pub csv_meta: bool,
 }
 
-/// Runs `dslv dataset ...`.
-pub fn run(cmd: Command) -> Result<()> {
+/// Runs `dslv dataset ...`; `info` exits with [`cli::EXIT_INVALID_DATA`] for a file that
+/// fails validation, so scripts can use it as a check.
+pub fn run(cmd: Command) -> Result<ExitCode> {
     match cmd {
         Command::Info(a) => info(&a),
-        Command::Convert(a) => convert(&a),
+        Command::Convert(a) => convert(&a).map(|()| ExitCode::SUCCESS),
     }
 }
 
-/// Reads a trajectory, optionally recovering a cut-short tail (with a warning).
-pub fn load(path: &Path, recover: bool) -> Result<Trajectory> {
-    if recover {
-        let (traj, tail) = Trajectory::read_recovering(path)
-            .with_context(|| format!("cannot read the trajectory {}", path.display()))?;
-        if let Some(tail) = tail {
-            tracing::warn!("{}: {tail}", path.display());
-        }
-        Ok(traj)
-    } else {
-        Trajectory::read(path)
-            .with_context(|| format!("cannot read the trajectory {}", path.display()))
-    }
-}
-
-fn info(a: &InfoArgs) -> Result<()> {
+fn info(a: &InfoArgs) -> Result<ExitCode> {
     if !(a.gap_tolerance.is_finite() && a.gap_tolerance >= 0.0) {
         bail!(
             "--gap-tolerance {}: expected a finite number >= 0",
             a.gap_tolerance
         );
     }
-    let traj = load(&a.file, a.recover)?;
+    let traj = files::read_trajectory(&a.file, a.recover)?;
     print!("{}", describe(&a.file, &traj, a.gap_tolerance));
-    Ok(())
+    Ok(match traj.validate() {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(_) => ExitCode::from(cli::EXIT_INVALID_DATA),
+    })
+}
+
+/// The source of a trajectory in words.
+fn source_words(s: Source) -> &'static str {
+    match s {
+        Source::Simulation => "simulation (the dslv virtual prototype)",
+        Source::Vehicle {
+            pose: PoseSource::Navigation,
+        } => "vehicle, pose from the navigation node",
+        Source::Vehicle {
+            pose: PoseSource::DeadReckoning,
+        } => "vehicle, pose dead-reckoned from the track encoders",
+    }
 }
 
 /// The report printed by `dslv dataset info`.
@@ -86,7 +96,7 @@ pub fn describe(path: &Path, traj: &Trajectory, gap_tolerance: f64) -> String {
     let mut o = String::new();
     let _ = writeln!(o, "file:              {}", path.display());
     let _ = writeln!(o, "format version:    {}", m.format_version);
-    let _ = writeln!(o, "source:            {:?}", m.source);
+    let _ = writeln!(o, "source:            {}", source_words(m.source));
     let _ = writeln!(o, "scenario:          {}", m.scenario);
     if let Some(seed) = m.seed {
         let _ = writeln!(o, "seed:              {seed}");
@@ -97,9 +107,9 @@ pub fn describe(path: &Path, traj: &Trajectory, gap_tolerance: f64) -> String {
         let _ = writeln!(
             o,
             "duration:          {} s (t = {} .. {} s)",
-            traj.duration().0,
-            a.t.0,
-            b.t.0
+            cli::fmt_seconds(traj.duration().0),
+            cli::fmt_seconds(a.t.0),
+            cli::fmt_seconds(b.t.0)
         );
     } else {
         let _ = writeln!(o, "duration:          0 s (no samples)");
@@ -109,7 +119,7 @@ pub fn describe(path: &Path, traj: &Trajectory, gap_tolerance: f64) -> String {
             let _ = writeln!(
                 o,
                 "sampling interval: {} s (nominal, from the metadata)",
-                dt.0
+                cli::fmt_seconds(dt.0)
             );
         }
         None => {
@@ -117,7 +127,7 @@ pub fn describe(path: &Path, traj: &Trajectory, gap_tolerance: f64) -> String {
         }
     }
     if let Some(med) = traj.median_interval() {
-        let _ = writeln!(o, "median interval:   {} s", med.0);
+        let _ = writeln!(o, "median interval:   {} s", cli::fmt_seconds(med.0));
     }
     match traj.validate() {
         Ok(()) => {
@@ -143,9 +153,9 @@ pub fn describe(path: &Path, traj: &Trajectory, gap_tolerance: f64) -> String {
             "  between samples {} and {}: {} s .. {} s ({} s)",
             g.index - 1,
             g.index,
-            g.start.0,
-            g.end.0,
-            g.length().0
+            cli::fmt_seconds(g.start.0),
+            cli::fmt_seconds(g.end.0),
+            cli::fmt_seconds(g.length().0)
         );
     }
     if gaps.len() > 20 {
@@ -171,18 +181,26 @@ pub fn describe(path: &Path, traj: &Trajectory, gap_tolerance: f64) -> String {
 }
 
 fn convert(a: &ConvertArgs) -> Result<()> {
-    let traj = load(&a.input, a.recover)?;
-    traj.write(&a.output).with_context(|| {
+    FilePlan::new()
+        .input("INPUT", &a.input)
+        .output("OUTPUT", &a.output, files::TRAJECTORY, "a trajectory")
+        .check()?;
+    let traj = files::read_trajectory(&a.input, a.recover)?;
+    let written = if a.csv_meta {
+        traj.write_csv_with_sidecar(&a.output)
+    } else {
+        traj.write(&a.output)
+    };
+    written.with_context(|| {
         format!(
             "cannot write the converted trajectory {}",
             a.output.display()
         )
     })?;
-    tracing::info!(
-        rows = traj.len(),
-        "converted {} -> {}",
-        a.input.display(),
-        a.output.display()
-    );
+    eprintln!("converted {} rows", traj.len());
+    cli::wrote(&a.output);
+    if a.csv_meta {
+        cli::wrote(&dslv_types::metadata_sidecar_path(&a.output));
+    }
     Ok(())
 }

@@ -15,6 +15,7 @@ use dslv_sim::{Scenario, SimConfig};
 use dslv_types::{DriveExpr, Seconds};
 use indicatif::{ProgressBar, ProgressStyle};
 
+use crate::cli::files::{self, FilePlan};
 use crate::cmd::emulate;
 
 /// Exit code when the drive was stopped by Ctrl-C / SIGTERM.
@@ -146,6 +147,21 @@ impl DriveProfile for ScenarioProfile {
 
 /// Run `dslv drive`; the exit code tells how the run ended.
 pub fn run(args: Args) -> Result<ExitCode> {
+    let mut plan = FilePlan::new();
+    if let Some(c) = &args.config {
+        plan = plan.input("--config", c);
+    }
+    if let Some(c) = &args.sim_config {
+        plan = plan.input("--sim-config", c);
+    }
+    plan.output(
+        "--record",
+        &args.record,
+        files::MSGPACK,
+        "the recording (MessagePack)",
+    )
+    .output_opt("--log", args.log.as_ref(), &[], "the CAN traffic log")
+    .check()?;
     let spec = BusSpec::parse(&args.bus)?;
     if !args.faults.is_empty() && spec != BusSpec::Loopback {
         bail!(

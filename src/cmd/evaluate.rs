@@ -6,6 +6,8 @@ use std::path::PathBuf;
 use anyhow::{Context, Result};
 use dslv_svr::{EvalBlock, MotionModel, comparison_table, evaluate};
 
+use crate::cli::files::{self, FilePlan};
+
 /// Arguments of `dslv evaluate`.
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -23,6 +25,9 @@ pub struct Args {
     /// Resample the runs to the (first) model's step first (linear interpolation).
     #[arg(long)]
     pub resample: bool,
+    /// Read MessagePack runs that were cut short: keep their complete records.
+    #[arg(long)]
+    pub recover: bool,
 }
 
 /// The evaluated block.
@@ -36,6 +41,10 @@ pub enum Block {
 
 /// Runs `dslv evaluate`.
 pub fn run(a: Args) -> Result<()> {
+    FilePlan::new()
+        .inputs("--model", &a.models)
+        .inputs("--data", &a.data)
+        .check()?;
     let step = if a.resample {
         let first = MotionModel::load(&a.models[0])
             .with_context(|| format!("cannot load the model {}", a.models[0].display()))?;
@@ -43,7 +52,7 @@ pub fn run(a: Args) -> Result<()> {
     } else {
         None
     };
-    let trajectories = super::train::load_all(&a.data, step)?;
+    let trajectories = files::read_trajectories(&a.data, step, a.recover)?;
     let block = match a.block {
         Block::Test => EvalBlock::Test,
         Block::Whole => EvalBlock::Whole,
@@ -64,6 +73,7 @@ pub fn run(a: Args) -> Result<()> {
             }
         }
         let e = evaluate(&model, &trajectories, block)
+            .context(files::runs_context(&a.data, "--resample"))
             .with_context(|| format!("cannot evaluate {}", path.display()))?;
         evaluations.push((label(path), e));
     }

@@ -7,6 +7,9 @@ use anyhow::{Context, Result, bail};
 use dslv_svr::MotionModel;
 use dslv_types::Trajectory;
 
+use crate::cli;
+use crate::cli::files::{self, FilePlan};
+
 /// Arguments of `dslv predict`.
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -24,31 +27,43 @@ pub struct Args {
     /// then at the resampled times.
     #[arg(long)]
     pub resample: bool,
-    /// Output CSV: t_s,x_m,y_m,theta_rad,vx_mps,vy_mps,omega_radps, one row per sample of
-    /// the run; row 0 is the recorded initial state, row k the prediction for sample k.
+    /// Output CSV: t_s,x_m,y_m,theta_rad,vx_mps,vy_mps,omega_radps,f_left_n,f_right_n
+    /// (a trajectory CSV that every dslv command reads), one row per sample of the run;
+    /// row 0 is the recorded initial state, row k the prediction for sample k, with the
+    /// recorded drive forces of the sample.
     #[arg(short = 'o', long = "output", value_name = "CSV")]
     pub output: PathBuf,
+    /// Read a MessagePack run that was cut short: keep its complete records.
+    #[arg(long)]
+    pub recover: bool,
 }
 
-/// The CSV header of `dslv predict`.
-pub const HEADER: &str = "t_s,x_m,y_m,theta_rad,vx_mps,vy_mps,omega_radps";
+/// The CSV header of `dslv predict`: the trajectory CSV header, so the predictions read
+/// back as a trajectory.
+pub const HEADER: &str = dslv_types::CSV_HEADER;
 
 /// Runs `dslv predict`.
 pub fn run(a: Args) -> Result<()> {
+    FilePlan::new()
+        .input("--model", &a.model)
+        .input("--data", &a.data)
+        .output("-o", &a.output, files::CSV, "the predictions (CSV)")
+        .check()?;
     let model = MotionModel::load(&a.model)
         .with_context(|| format!("cannot load the model {}", a.model.display()))?;
     let step = a.resample.then(|| model.sample_interval_s());
-    let tr = super::train::load_all(std::slice::from_ref(&a.data), step)?
+    let tr = files::read_trajectories(std::slice::from_ref(&a.data), step, a.recover)?
         .pop()
         .context("no trajectory read")?;
-    let csv = predictions_csv(&model, &tr, a.free_run)?;
-    super::train::write_atomic(&a.output, csv.as_bytes())?;
+    let csv = predictions_csv(&model, &tr, a.free_run)
+        .with_context(|| format!("cannot predict along {}", a.data.display()))?;
+    files::write_atomic(&a.output, csv.as_bytes())?;
     eprintln!(
-        "wrote {} {} predictions to {}",
+        "{} {} predictions",
         tr.samples.len().saturating_sub(1),
         if a.free_run { "free-run" } else { "one-step" },
-        a.output.display()
     );
+    cli::wrote(&a.output);
     Ok(())
 }
 
@@ -64,7 +79,7 @@ pub fn predictions_csv(model: &MotionModel, tr: &Trajectory, free_run: bool) -> 
     }) {
         bail!(
             "the model steps {} s but the trajectory has an interval of {} s at t = {} s \
-             (resample it first)",
+             (resample it to the model's step with --resample)",
             model.sample_interval_s(),
             w[1].t.0 - w[0].t.0,
             w[0].t.0
@@ -82,18 +97,26 @@ pub fn predictions_csv(model: &MotionModel, tr: &Trajectory, free_run: bool) -> 
             .map(|w| model.predict_next(&w[0].state, &w[0].drive))
             .collect()
     };
+    if let Some((k, _)) = states.iter().enumerate().find(|(_, s)| !s.is_finite()) {
+        bail!(
+            "the model's prediction for sample {} (t = {} s) is not finite: the model does \
+             not fit this run (check it with `dslv evaluate`)",
+            k + 1,
+            cli::fmt_seconds(tr.samples[k + 1].t.0)
+        );
+    }
     let mut out = String::from(HEADER);
     out.push('\n');
-    let mut row = |t: f64, s: [f64; 6]| {
-        let _ = write!(out, "{t}");
-        for v in s {
-            let _ = write!(out, ",{v}");
+    let mut row = |s: &dslv_types::Sample, state: [f64; 6]| {
+        let _ = write!(out, "{:?}", s.t.0);
+        for v in state.into_iter().chain([s.drive.left.0, s.drive.right.0]) {
+            let _ = write!(out, ",{v:?}");
         }
         out.push('\n');
     };
-    row(first.t.0, first.state.to_array());
+    row(first, first.state.to_array());
     for (s, p) in tr.samples[1..].iter().zip(&states) {
-        row(s.t.0, p.to_array());
+        row(s, p.to_array());
     }
     Ok(out)
 }

@@ -4,55 +4,41 @@ use std::io::Write;
 use std::path::PathBuf;
 
 use anyhow::{Context, Result, bail};
-use dslv_types::{DriveExpr, ExprError};
+
+use crate::cli::files::{self, FilePlan};
+use crate::cli::parse_expr;
 
 /// The most rows `dslv profile` writes (a guard against a mistyped `--step`).
 const MAX_ROWS: f64 = 1e8;
 
+/// The long help of `dslv profile`.
+pub const LONG_ABOUT: &str = "Evaluate a drive profile expression in RecurDyn's syntax at the times \
+--from, --from + --step, ... up to --to (inclusive) and write CSV with the header \
+`t_s,value` (time in seconds; the value in the expression's own unit: deg/s of sprocket \
+speed for the default drive reading, N for a drive force) to stdout or to -o FILE. A value \
+that is not finite (a division by zero) is an error naming the time.\n\nSyntax: numbers, \
+Time (any case), + - * /, unary minus, parentheses, STEP(x,x0,h0,x1,h1) (cubic) and \
+STEP5(x,x0,h0,x1,h1) (quintic).\n\n\
+Example: dslv profile 'STEP(Time,0,0,0.01,50) + STEP(Time,0.1,0,20,30)' --from 0 --to 30 --step 0.5";
+
 /// Evaluate a drive expression over time and write CSV `t_s,value`.
 #[derive(Debug, clap::Args)]
-#[command(
-    long_about = "Evaluate a drive profile expression in RecurDyn's syntax at the times \
---from, --from + --step, ... up to --to (inclusive) and write CSV with the header \
-`t_s,value` (time in seconds; the value in the expression's own unit, N for a drive force) \
-to stdout or to -o FILE.\n\nSyntax: numbers, Time (any case), + - * /, unary minus, \
-parentheses, STEP(x,x0,h0,x1,h1) (cubic) and STEP5(x,x0,h0,x1,h1) (quintic).\n\n\
-Example: dslv profile 'STEP(Time,0,0,0.01,50) + STEP(Time,0.1,0,20,30)' --from 0 --to 30 --step 0.5"
-)]
 pub struct Args {
     /// The expression, for example 'STEP(Time,0,0,0.01,50)' (may start with '-').
     #[arg(allow_hyphen_values = true)]
     pub expr: String,
-    /// First time \[s\].
+    /// First time [s].
     #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
     pub from: f64,
-    /// Last time \[s\] (included when it lies on the grid).
+    /// Last time [s] (included when it lies on the grid).
     #[arg(long, allow_negative_numbers = true)]
     pub to: f64,
-    /// Time step \[s\], > 0.
+    /// Time step [s], > 0.
     #[arg(long)]
     pub step: f64,
     /// Output CSV file (written atomically); stdout when absent.
     #[arg(short, long)]
     pub output: Option<PathBuf>,
-}
-
-/// Renders a parse error with the expression and a caret under the offending column.
-pub fn caret_message(source: &str, e: &ExprError) -> String {
-    let pad: String = source
-        .chars()
-        .take(e.column.saturating_sub(1))
-        .map(|c| if c == '\t' { '\t' } else { ' ' })
-        .collect();
-    format!("invalid drive expression:\n    {source}\n    {pad}^ here")
-}
-
-/// Parses `source`, turning a parse error into a message with a caret.
-pub fn parse_expr(source: &str) -> Result<DriveExpr> {
-    DriveExpr::parse(source).map_err(|e| {
-        let msg = caret_message(source, &e);
-        anyhow::Error::new(e).context(msg)
-    })
 }
 
 /// The time grid `from + k·step`, k = 0..=n. When `1/step` and `from/step` are whole
@@ -98,18 +84,28 @@ pub fn time_grid(from: f64, to: f64, step: f64) -> Result<Vec<f64>> {
 /// Runs `dslv profile`.
 pub fn run(args: Args) -> Result<()> {
     let expr = parse_expr(&args.expr)?;
+    if let Some(path) = &args.output {
+        FilePlan::new()
+            .output("-o", path, files::CSV, "the profile")
+            .check()?;
+    }
     let times = time_grid(args.from, args.to, args.step)?;
     let mut out = String::with_capacity(times.len() * 24 + 16);
     out.push_str("t_s,value\n");
     for t in times {
         let v = expr.eval(t);
+        if !v.is_finite() {
+            bail!(
+                "the expression is {v} at t = {t} s: a drive profile must be finite over the \
+                 whole run (a division by zero?)"
+            );
+        }
         out.push_str(&format!("{t:?},{v:?}\n"));
     }
     match &args.output {
         Some(path) => {
-            dslv_types::write_atomic(path, out.as_bytes())
-                .with_context(|| format!("cannot write the profile to {}", path.display()))?;
-            tracing::info!(path = %path.display(), "profile written");
+            files::write_atomic(path, out.as_bytes())?;
+            eprintln!("wrote {}", path.display());
         }
         None => {
             let stdout = std::io::stdout();
@@ -149,8 +145,8 @@ mod tests {
 
     #[test]
     fn caret_sits_under_the_column() {
-        let e = DriveExpr::parse("STEP(Time,0,0,,50)").unwrap_err();
-        let m = caret_message("STEP(Time,0,0,,50)", &e);
+        let e = dslv_types::DriveExpr::parse("STEP(Time,0,0,,50)").unwrap_err();
+        let m = crate::cli::caret_message("STEP(Time,0,0,,50)", &e);
         let lines: Vec<&str> = m.lines().collect();
         let caret = lines[2].find('^').unwrap();
         assert_eq!(caret - 4, e.column - 1);

@@ -41,7 +41,7 @@ const QUICK_PAPER_SWARM: (usize, usize) = (16, 8);
 const QUICK_DEFAULT_SWARM: (usize, usize) = (12, 8);
 /// Swarm of both methods in the hidden `--tiny` mode (tests).
 const TINY_SWARM: (usize, usize) = (4, 3);
-/// Simulated duration of each experiment in `--tiny` mode \[s\].
+/// Simulated duration of each experiment in `--tiny` mode [s].
 const TINY_DURATION_S: f64 = 24.0;
 
 /// The git commit this binary was built from, or `unknown` (set by build.rs).
@@ -49,11 +49,9 @@ pub const GIT_COMMIT: &str = env!("DSLV_GIT_COMMIT");
 /// `clean`, `dirty` or `unknown`: tracked files against that commit at build time.
 pub const GIT_TREE: &str = env!("DSLV_GIT_TREE");
 
-/// Reproduce the seed paper's experiments and write a report.
-#[derive(Debug, clap::Args)]
-#[command(
-    long_about = "Reproduce the seed paper's section 4 on the dslv virtual prototype.\n\n\
-1. Simulates the three experiments: constant driving force (180 s), variable driving force \
+/// The long help of `dslv reproduce`.
+pub const LONG_ABOUT: &str = "Reproduce the seed paper's section 4 on the dslv virtual prototype.\n\n\
+1. Simulates the three experiments: constant drives (180 s), variable drives \
 (120 s) and the 2:1 scaled prototype's reciprocating drives (100 s).\n\
 2. For each, trains the six one-step ε-SVR models twice: with the paper's exact method (its \
 PSO box, inertia of equation 17, training-MSE fitness, raw next-state targets, 70/30 split) \
@@ -63,15 +61,17 @@ beside this run's numbers, persistence skill, free-run fit %, hyperparameters, r
 configuration, version and git commit; the plots as SVG and PNG in DIR/plots.\n\
 4. Saves the datasets (DIR/data) and models (DIR/models) so `dslv evaluate` and \
 `dslv predict` can be re-run on them.\n\n\
---quick (the default) uses small swarms and takes a few minutes on two cores; --paper uses \
+--quick (the default) uses small swarms and takes under two minutes on two cores after the build (docs/performance.md has the measured times); --paper uses \
 the paper's 500 particles x 50 iterations. The run is written to DIR.partial and renamed \
-to DIR when complete: an interrupted run leaves DIR as it was, and a rerun starts afresh."
-)]
+to DIR when complete: an interrupted run leaves DIR as it was, and a rerun starts afresh.";
+
+/// Reproduce the seed paper's experiments and write a report.
+#[derive(Debug, clap::Args)]
 pub struct Args {
     /// Output directory (replaced when the run completes; refused if it holds other files).
     #[arg(long, value_name = "DIR", default_value = "report")]
     pub out: PathBuf,
-    /// Small swarms: a few minutes on two cores (the default).
+    /// Small swarms: under two minutes on two cores after the build (the default).
     #[arg(long, conflicts_with = "paper")]
     pub quick: bool,
     /// The paper's swarm for its method: 500 particles x 50 iterations.

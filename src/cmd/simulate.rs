@@ -1,31 +1,45 @@
 //! `dslv simulate`: run the virtual prototype on a named scenario or on two drive
 //! expressions, stream the trajectory to MessagePack (and optionally CSV), print a summary.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
-use dslv_sim::{Scenario, SimConfig, SimError, simulate_each, trajectory_meta};
-use dslv_types::{DriveExpr, Sample, Seconds, Trajectory, TrajectoryWriter};
+use dslv_sim::{SimConfig, SimError, simulate_each, trajectory_meta};
+use dslv_types::{DriveExpr, DriveProgram, Metres, Sample, Seconds, Trajectory, TrajectoryWriter};
 use indicatif::{ProgressBar, ProgressStyle};
 
-use crate::cmd::profile::parse_expr;
+use crate::cli::files::{self, FilePlan};
+use crate::cli::{self, load_scenario, parse_expr};
 
-/// Default run length for custom drives \[s\].
+/// Default run length for custom drives [s].
 const DEFAULT_DURATION_S: f64 = 60.0;
+
+/// The long help of `dslv simulate`.
+pub const LONG_ABOUT: &str = "Simulate the deep-sea tracked vehicle (rapier2d track shoes on \
+Bekker / Janosi-Hanamoto soil, quadratic drag, constant current) and write the trajectory.\n\n\
+Either --scenario NAME (constant, variable, prototype, or a scenario .toml file) or \
+--left EXPR --right EXPR (RecurDyn drive expressions; the left track is the inner one of \
+the seed's turns). Drive values are read by the config's [drive] unit (default: sprocket \
+speed in deg/s, held by the speed servo; track force in N with \
+--config configs/vehicle/force_drive.toml). --config FILE overrides the scenario's \
+configuration key by key; --dt-ms, --duration and --seed override the file.\n\n\
+The trajectory is recorded into NAME.partial.msgpack beside -o and renamed to -o when the \
+run succeeds; a run that fails keeps the partial file and leaves an older -o untouched. A \
+profile that is not finite anywhere in the run is refused before the run starts.\n\n\
+Example: dslv simulate --scenario constant -o constant.msgpack --csv constant.csv";
+
+/// The largest output `simulate` writes without `--force` \[bytes\].
+const MAX_OUTPUT_BYTES: f64 = 2e9;
+/// Estimated bytes per sample of the MessagePack and the CSV output (with telemetry).
+const MSGPACK_BYTES_PER_SAMPLE: f64 = 130.0;
+const CSV_BYTES_PER_SAMPLE: f64 = 330.0;
 
 /// Simulate the vehicle and write its trajectory.
 #[derive(Debug, clap::Args)]
 #[command(
     group(clap::ArgGroup::new("drives").required(true).args(["scenario", "left"])),
-    long_about = "Simulate the deep-sea tracked vehicle (rapier2d track shoes on Bekker / \
-Janosi-Hanamoto soil, quadratic drag, constant current) and write the trajectory.\n\n\
-Either --scenario NAME (constant, variable, prototype, or a scenario .toml file) or \
---left EXPR --right EXPR (RecurDyn drive expressions; the left track is the inner one of \
-the seed's turns). Drive values are read by the config's [drive] unit (default: track \
-drive force in N). --config FILE overrides the scenario's configuration key by key; \
---dt-ms, --duration and --seed override the file.\n\n\
-Example: dslv simulate --scenario constant -o constant.msgpack --csv constant.csv"
+    allow_negative_numbers = true
 )]
 pub struct Args {
     /// Named scenario (constant, variable, prototype) or a scenario TOML file.
@@ -39,14 +53,14 @@ pub struct Args {
     /// Right (outer) track drive expression, read like --left.
     #[arg(long, requires = "left", allow_hyphen_values = true)]
     pub right: Option<String>,
-    /// Run length \[s\] (default: the scenario's, or 60 s for --left/--right).
+    /// Run length [s] (default: the scenario's, or 60 s for --left/--right).
     #[arg(long, allow_negative_numbers = true)]
     pub duration: Option<f64>,
-    /// Integration step \[ms\] (default 5).
+    /// Integration step [ms] (default 5).
     #[arg(long)]
     pub dt_ms: Option<f64>,
-    /// TOML config over the scenario's (any subset of \[vehicle\], \[tracks\], \[soil\], \[water\],
-    /// \[drive\], \[integration\]; see configs/).
+    /// TOML config over the scenario's (any subset of [vehicle], [tracks], [soil], [water],
+    /// [drive], [integration]; see configs/).
     #[arg(long)]
     pub config: Option<PathBuf>,
     /// Seed of the soil strength variation field (only matters when
@@ -56,9 +70,16 @@ pub struct Args {
     /// Output trajectory (.msgpack), recorded sample by sample.
     #[arg(short, long)]
     pub output: PathBuf,
-    /// Also write the trajectory as CSV.
+    /// Also write the trajectory as CSV (header on the first line, no metadata).
     #[arg(long)]
     pub csv: Option<PathBuf>,
+    /// With --csv: also write the run's metadata to the sidecar CSV.meta, which dslv reads
+    /// back with the CSV.
+    #[arg(long, requires = "csv")]
+    pub csv_meta: bool,
+    /// Write outputs estimated above 2 GB (a long --duration) instead of refusing.
+    #[arg(long)]
+    pub force: bool,
 }
 
 /// What a run did, for the end summary.
@@ -97,14 +118,29 @@ fn summarise(samples: &[Sample]) -> Summary {
 
 /// Runs `dslv simulate`.
 pub fn run(args: Args) -> Result<()> {
+    let mut plan = FilePlan::new();
+    if let Some(s) = args.scenario.as_deref().filter(|s| s.ends_with(".toml")) {
+        plan = plan.input("--scenario", Path::new(s));
+    }
+    if let Some(c) = &args.config {
+        plan = plan.input("--config", c);
+    }
+    plan.output(
+        "-o",
+        &args.output,
+        files::MSGPACK,
+        "the trajectory (MessagePack)",
+    )
+    .output_opt(
+        "--csv",
+        args.csv.as_ref(),
+        files::CSV,
+        "the trajectory as CSV",
+    )
+    .check()?;
     let (name, left, right, mut duration, mut config) = match &args.scenario {
-        Some(s) if s.ends_with(".toml") => {
-            let sc = Scenario::load(std::path::Path::new(s))
-                .with_context(|| format!("loading scenario file {s}"))?;
-            (sc.name, sc.left, sc.right, sc.duration.0, sc.config)
-        }
         Some(s) => {
-            let sc = Scenario::named(s)?;
+            let sc = load_scenario(s)?;
             (sc.name, sc.left, sc.right, sc.duration.0, sc.config)
         }
         None => {
@@ -128,6 +164,7 @@ pub fn run(args: Args) -> Result<()> {
             .with_context(|| format!("loading config {}", path.display()))?;
     }
     if let Some(dt) = args.dt_ms {
+        check_dt_ms(dt, config.integration.sample_interval_s)?;
         config.integration.dt_ms = dt;
     }
     if let Some(seed) = args.seed {
@@ -140,6 +177,17 @@ pub fn run(args: Args) -> Result<()> {
     if !(duration.is_finite() && duration >= 0.0) {
         bail!("--duration {duration}: must be a finite number of seconds >= 0");
     }
+    let samples_expected = duration / config.integration.sample_interval_s + 1.0;
+    let bytes = samples_expected
+        * (MSGPACK_BYTES_PER_SAMPLE + args.csv.as_ref().map_or(0.0, |_| CSV_BYTES_PER_SAMPLE));
+    if bytes > MAX_OUTPUT_BYTES && !args.force {
+        bail!(
+            "--duration {duration} s would write about {:.1} GB ({samples_expected:.0} samples); \
+             give a shorter --duration, or --force to write it anyway",
+            bytes / 1e9
+        );
+    }
+    check_finite(&config, &name, &left, &right, duration)?;
 
     let meta = trajectory_meta(&config, &name);
     let mut writer = TrajectoryWriter::create(&args.output, &meta)
@@ -152,7 +200,7 @@ pub fn run(args: Args) -> Result<()> {
         .unwrap_or_else(|_| ProgressStyle::default_bar())
         .progress_chars("=> "),
     );
-    bar.set_message(format!("{name} ({duration} s)"));
+    bar.set_message(format!("{name} ({} s)", cli::fmt_seconds(duration)));
     let mut samples = Vec::new();
     let t0 = Instant::now();
     let result = simulate_each(
@@ -171,35 +219,51 @@ pub fn run(args: Args) -> Result<()> {
     );
     let wall = t0.elapsed().as_secs_f64();
     bar.finish_and_clear();
+    if let Err(e) = result {
+        let kept = writer.keep_partial();
+        let target = args.output.display();
+        return Err(match kept {
+            Ok((partial, n)) => anyhow::Error::new(e).context(format!(
+                "the simulation stopped; the {n} samples up to the failure are in {} \
+                 ({target} was left as it was)",
+                partial.display()
+            )),
+            Err(k) => anyhow::Error::new(e).context(format!(
+                "the simulation stopped, and its partial recording could not be closed: {k}"
+            )),
+        });
+    }
     let recorded = writer
         .finish()
         .with_context(|| format!("closing {}", args.output.display()))?;
-    result.with_context(|| {
-        format!(
-            "simulation stopped; {recorded} samples up to the failure are in {}",
-            args.output.display()
-        )
-    })?;
     if let Some(csv) = &args.csv {
         let mut traj = Trajectory::new(meta);
         traj.samples = samples.clone();
-        traj.write(csv)
-            .with_context(|| format!("writing {}", csv.display()))?;
+        let written = if args.csv_meta {
+            traj.write_csv_with_sidecar(csv)
+        } else {
+            traj.write(csv)
+        };
+        written.with_context(|| format!("writing {}", csv.display()))?;
     }
 
     let s = summarise(&samples);
     println!("scenario        {name}");
     println!(
-        "simulated       {duration} s, dt {} ms, {recorded} samples",
+        "simulated       {} s, dt {} ms, {recorded} samples",
+        cli::fmt_seconds(duration),
         config.integration.dt_ms
     );
-    println!("distance        {:.3} m", s.distance_m);
-    println!("mean speed      {:.4} m/s", s.mean_speed_mps);
+    println!("distance        {:.3} m", cli::clean_zero(s.distance_m));
+    println!(
+        "mean speed      {:.4} m/s",
+        cli::clean_zero(s.mean_speed_mps)
+    );
     println!(
         "heading change  {:.3} rad ({:.1} deg, {:.2} turns)",
-        s.heading_change_rad,
-        s.heading_change_rad.to_degrees(),
-        s.heading_change_rad / std::f64::consts::TAU
+        cli::clean_zero(s.heading_change_rad),
+        cli::clean_zero(s.heading_change_rad.to_degrees()),
+        cli::clean_zero(s.heading_change_rad / std::f64::consts::TAU)
     );
     println!(
         "real-time       {:.0}x ({wall:.2} s wall)",
@@ -209,9 +273,71 @@ pub fn run(args: Args) -> Result<()> {
             f64::INFINITY
         }
     );
-    println!("wrote           {}", args.output.display());
+    cli::wrote(&args.output);
     if let Some(csv) = &args.csv {
-        println!("wrote           {}", csv.display());
+        cli::wrote(csv);
+        if args.csv_meta {
+            cli::wrote(&dslv_types::metadata_sidecar_path(csv));
+        }
     }
     Ok(())
+}
+
+/// `--dt-ms` must divide the sample interval into whole steps; says so in the flag's
+/// words (the config check would name `sample_interval_s`, which the user did not set).
+fn check_dt_ms(dt_ms: f64, sample_interval_s: f64) -> Result<()> {
+    if !(dt_ms.is_finite() && dt_ms > 0.0) {
+        bail!("--dt-ms {dt_ms}: expected a step > 0 ms");
+    }
+    let ratio = sample_interval_s * 1e3 / dt_ms;
+    if (ratio - ratio.round()).abs() > 1e-9 * ratio.max(1.0) || ratio.round() < 1.0 {
+        bail!(
+            "--dt-ms {dt_ms}: the samples are {} ms apart (integration.sample_interval_s), so \
+             the step must divide them into whole steps (for example 1, 2, 2.5 or 5 ms)",
+            sample_interval_s * 1e3
+        );
+    }
+    Ok(())
+}
+
+/// Refuses drives that are not finite at some step of the run, naming the time and the
+/// raw values in the drive reading's unit.
+fn check_finite(
+    config: &SimConfig,
+    name: &str,
+    left: &DriveExpr,
+    right: &DriveExpr,
+    duration: f64,
+) -> Result<()> {
+    let program = DriveProgram {
+        left: left.clone(),
+        right: right.clone(),
+        reading: drive_reading(config.drive.unit),
+        sprocket_radius: Metres(config.tracks.sprocket_radius_m),
+    };
+    if let Some(bad) =
+        program.first_non_finite(Seconds(duration), Seconds(config.integration.dt_s()))
+    {
+        bail!(
+            "the drives of {name} are not finite at t = {} s (left {}, right {} {}): a drive \
+             profile must be finite over the whole run (a division by zero?)",
+            cli::fmt_seconds(bad.t.0),
+            bad.left,
+            bad.right,
+            program.reading.unit()
+        );
+    }
+    Ok(())
+}
+
+// lead: merge with sim (dslv-sim's drive.unit becomes a DriveReading).
+fn drive_reading(u: dslv_sim::DriveUnit) -> dslv_types::DriveReading {
+    use dslv_sim::DriveUnit as U;
+    use dslv_types::DriveReading as R;
+    match u {
+        U::SprocketForceN => R::SprocketForceN,
+        U::SprocketTorqueNm => R::SprocketTorqueNm,
+        U::SprocketTorqueNmm => R::SprocketTorqueNmm,
+        U::SprocketSpeedDegps => R::SprocketSpeedDegps,
+    }
 }

@@ -7,6 +7,9 @@ use anyhow::{Context, Result, bail};
 use dslv_svr::{SvrModel, SvrParams};
 use serde::{Deserialize, Serialize};
 
+use crate::cli;
+use crate::cli::files::{self, FilePlan};
+
 /// Fit an ε-SVR (RBF kernel) on CSV columns, or predict with a fitted one.
 #[derive(Debug, clap::Subcommand)]
 pub enum Command {
@@ -24,7 +27,7 @@ pub enum Command {
 pub enum Scale {
     /// Inputs used as given.
     None,
-    /// Each feature mapped to \[0, 1\] by the training file's min and max (stored in the
+    /// Each feature mapped to [0, 1] by the training file's min and max (stored in the
     /// model and applied again at prediction).
     Minmax,
 }
@@ -103,6 +106,17 @@ pub fn run(cmd: Command) -> Result<()> {
 }
 
 fn fit(a: &FitArgs) -> Result<()> {
+    FilePlan::new()
+        .input("--csv", &a.csv)
+        .output("-o", &a.output, files::MSGPACK, "a model (MessagePack)")
+        .check()?;
+    if a.features.iter().any(|f| f == &a.target) {
+        bail!(
+            "--features {} includes the --target {}: a model must not see its own target as an input",
+            a.features.join(","),
+            a.target
+        );
+    }
     let params = SvrParams {
         c: a.c,
         epsilon: a.epsilon,
@@ -149,12 +163,17 @@ fn fit(a: &FitArgs) -> Result<()> {
         model: fit.model,
     };
     let bytes = rmp_serde::to_vec_named(&file).context("cannot encode the model")?;
-    super::train::write_atomic(&a.output, &bytes)?;
-    eprintln!("wrote {}", a.output.display());
+    files::write_atomic(&a.output, &bytes)?;
+    cli::wrote(&a.output);
     Ok(())
 }
 
 fn predict(a: &PredictArgs) -> Result<()> {
+    FilePlan::new()
+        .input("--model", &a.model)
+        .input("--csv", &a.csv)
+        .output("-o", &a.output, files::CSV, "the predictions (CSV)")
+        .check()?;
     let bytes = std::fs::read(&a.model)
         .with_context(|| format!("cannot read the model {}", a.model.display()))?;
     let file = decode(&bytes)
@@ -171,8 +190,9 @@ fn predict(a: &PredictArgs) -> Result<()> {
             .context("the model file does not match its feature list")?;
         out.push_str(&format!("{p}\n"));
     }
-    super::train::write_atomic(&a.output, out.as_bytes())?;
-    eprintln!("wrote {} predictions to {}", x.len(), a.output.display());
+    files::write_atomic(&a.output, out.as_bytes())?;
+    eprintln!("{} predictions", x.len());
+    cli::wrote(&a.output);
     Ok(())
 }
 
@@ -203,7 +223,10 @@ fn decode(bytes: &[u8]) -> Result<ModelFile> {
 
 /// Reads the named columns of a CSV file as numbers, one row per record.
 fn read_columns(path: &Path, names: &[String]) -> Result<Vec<Vec<f64>>> {
-    let mut reader = csv::Reader::from_path(path)
+    // `#` lines are comments (the metadata lines of older dslv trajectory CSVs).
+    let mut reader = csv::ReaderBuilder::new()
+        .comment(Some(b'#'))
+        .from_path(path)
         .with_context(|| format!("cannot open the CSV file {}", path.display()))?;
     let header = reader
         .headers()
@@ -228,8 +251,9 @@ fn read_columns(path: &Path, names: &[String]) -> Result<Vec<Vec<f64>>> {
         .collect::<Result<Vec<_>>>()?;
     let mut rows = Vec::new();
     for (r, rec) in reader.records().enumerate() {
-        let line = r + 2;
-        let rec = rec.with_context(|| format!("{} line {line}: malformed CSV", path.display()))?;
+        let rec =
+            rec.with_context(|| format!("{} row {}: malformed CSV", path.display(), r + 1))?;
+        let line = rec.position().map_or(r as u64 + 2, |p| p.line());
         let row = cols
             .iter()
             .zip(names)

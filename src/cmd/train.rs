@@ -3,13 +3,16 @@
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
-use anyhow::{Context, Result, bail};
+use anyhow::{Context, Result};
 use dslv_svr::{MotionModel, TrainConfig, TrainReport};
-use dslv_types::Trajectory;
 use indicatif::{ProgressBar, ProgressStyle};
+
+use crate::cli;
+use crate::cli::files::{self, FilePlan};
 
 /// Arguments of `dslv train`.
 #[derive(Debug, clap::Args)]
+#[command(allow_negative_numbers = true)]
 pub struct Args {
     /// A trajectory to train on (.msgpack or .csv); repeat for several runs. The first
     /// `train_fraction` of each run's samples is its training block; pairs never join two
@@ -27,15 +30,19 @@ pub struct Args {
     /// timings) as TOML to this path.
     #[arg(long, value_name = "TOML")]
     pub report: Option<PathBuf>,
-    /// Resample every run to this fixed interval \[s\] first (linear interpolation), e.g. a
+    /// Resample every run to this fixed interval [s] first (linear interpolation), e.g. a
     /// simulator's 1 ms output to the seed's 0.1 s. The model's step is the data's step.
-    #[arg(long, value_name = "S")]
+    #[arg(long, value_name = "S", visible_alias = "resample")]
     pub resample_s: Option<f64>,
+    /// Read MessagePack runs that were cut short (a recording that stopped early): keep
+    /// their complete records and say what was dropped.
+    #[arg(long)]
+    pub recover: bool,
     /// Override the swarm's seed.
     #[arg(long)]
     pub seed: Option<u64>,
-    /// Worker threads for the particle evaluations (default: all cores). The result does
-    /// not depend on it.
+    /// Worker threads for the particle evaluations (default: all cores; at most the cores
+    /// available). The result does not depend on it.
     #[arg(long)]
     pub threads: Option<usize>,
     /// Write the scaled training pairs (inputs and the six targets) to this CSV and stop,
@@ -43,23 +50,6 @@ pub struct Args {
     /// other tools, see scripts/bench-pso).
     #[arg(long, value_name = "CSV")]
     pub export_pairs: Option<PathBuf>,
-}
-
-/// Reads every trajectory file, resampled to `resample_s` seconds if given.
-pub fn load_all(paths: &[PathBuf], resample_s: Option<f64>) -> Result<Vec<Trajectory>> {
-    paths
-        .iter()
-        .map(|p| {
-            let t = Trajectory::read(p)
-                .with_context(|| format!("cannot read the trajectory {}", p.display()))?;
-            match resample_s {
-                None => Ok(t),
-                Some(dt) => t
-                    .resample(dslv_types::Seconds(dt))
-                    .with_context(|| format!("cannot resample {} to {dt} s", p.display())),
-            }
-        })
-        .collect()
 }
 
 /// Reads and validates a training configuration.
@@ -77,23 +67,38 @@ pub fn load_config(path: Option<&Path>) -> Result<TrainConfig> {
 
 /// Runs `dslv train`.
 pub fn run(a: Args) -> Result<()> {
+    let mut plan = FilePlan::new().inputs("--data", &a.data);
+    if let Some(c) = &a.config {
+        plan = plan.input("--config", c);
+    }
+    plan.output("-o", &a.output, files::MSGPACK, "a model (MessagePack)")
+        .output_opt(
+            "--report",
+            a.report.as_ref(),
+            files::TOML,
+            "the training report (TOML)",
+        )
+        .output_opt(
+            "--export-pairs",
+            a.export_pairs.as_ref(),
+            files::CSV,
+            "the training pairs (CSV)",
+        )
+        .check()?;
     let mut config = load_config(a.config.as_deref())?;
     if let Some(s) = a.seed {
         config.pso.seed = s;
     }
-    let trajectories = load_all(&a.data, a.resample_s)?;
+    let pool = cli::worker_pool(a.threads)?;
+    let trajectories = files::read_trajectories(&a.data, a.resample_s, a.recover)?;
     if let Some(path) = &a.export_pairs {
         let csv = dslv_svr::training_pairs_csv(&trajectories, &config)
+            .context(files::runs_context(&a.data, "--resample-s S"))
             .context("cannot build the training pairs")?;
-        write_atomic(path, csv.as_bytes())?;
-        eprintln!("wrote the scaled training pairs to {}", path.display());
+        files::write_atomic(path, csv.as_bytes())?;
+        cli::wrote(path);
         return Ok(());
     }
-    let threads = a.threads.unwrap_or(0);
-    if a.threads == Some(0) {
-        bail!("--threads 0: expected at least 1");
-    }
-    let pool = rayon_pool(threads)?;
     let total = 6 * (config.pso.iterations as u64 + 1);
     let bar = ProgressBar::new(total);
     bar.set_style(
@@ -117,33 +122,36 @@ pub fn run(a: Args) -> Result<()> {
                 ));
             })
         })
+        .context(files::runs_context(&a.data, "--resample-s S"))
         .context("training failed")?;
     bar.finish_and_clear();
     model
         .save(&a.output)
         .with_context(|| format!("cannot write the model {}", a.output.display()))?;
     print!("{}", summary(&report));
-    println!("model written to {}", a.output.display());
+    cli::wrote(&a.output);
     if let Some(path) = &a.report {
         let text = toml::to_string(&report).context("cannot encode the training report")?;
-        write_atomic(path, text.as_bytes())?;
+        files::write_atomic(path, text.as_bytes())?;
+        cli::wrote(path);
     }
     Ok(())
-}
-
-/// A thread pool of `threads` workers (0 = one per core).
-pub fn rayon_pool(threads: usize) -> Result<rayon::ThreadPool> {
-    rayon::ThreadPoolBuilder::new()
-        .num_threads(threads)
-        .build()
-        .context("cannot start the worker threads")
 }
 
 /// The per-model summary printed after training.
 pub fn summary(r: &TrainReport) -> String {
     let mut s = format!(
-        "trained on {} trajectories, {} training pairs (dt {} s), {} threads, {:.1} s\n",
-        r.trajectories, r.training_pairs, r.sample_interval_s, r.threads, r.elapsed_s
+        "trained on {} {}, {} training pairs (dt {} s), {} threads, {:.1} s\n",
+        r.trajectories,
+        if r.trajectories == 1 {
+            "trajectory"
+        } else {
+            "trajectories"
+        },
+        r.training_pairs,
+        cli::fmt_seconds(r.sample_interval_s),
+        r.threads,
+        r.elapsed_s
     );
     s.push_str(&format!(
         "{:<8} {:>10} {:>10} {:>8} {:>11} {:>7} {:>7} {:>6} {:>8}\n",
@@ -164,11 +172,4 @@ pub fn summary(r: &TrainReport) -> String {
         ));
     }
     s
-}
-
-/// Writes `bytes` to `path` atomically (dslv-types' synced temporary file and rename,
-/// which also removes the temporary file on failure), with the path as context.
-pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
-    dslv_types::write_atomic(path, bytes)
-        .with_context(|| format!("cannot write {}", path.display()))
 }

@@ -5,6 +5,9 @@
 //! `cmd/reproduce.rs` fills [`RunReport`] from the simulator and the learner.
 
 mod doc;
+mod figures;
+mod format;
+mod metrics;
 mod output;
 mod paper;
 mod plot;
@@ -160,7 +163,7 @@ pub fn write(dir: &Path, run: &RunReport, progress: &mut dyn FnMut(&str)) -> Res
     let mut figures = Vec::new();
     for exp in &run.experiments {
         let mut figs = Vec::new();
-        for (stem, caption, spec) in tables::figure_specs(exp) {
+        for (stem, caption, spec) in figures::figure_specs(exp) {
             progress(&stem);
             let svg_markup = plot::render(&spec, &plots, &stem)?;
             figs.push(Figure {
@@ -176,7 +179,7 @@ pub fn write(dir: &Path, run: &RunReport, progress: &mut dyn FnMut(&str)) -> Res
     let title = "dslv reproduce: the seed paper's section 4 on our virtual prototype";
     write_file(&dir.join("report.md"), &render_markdown(&blocks))?;
     write_file(&dir.join("report.html"), &render_html(title, &blocks))?;
-    write_file(&dir.join("metrics.csv"), &tables::metrics_csv(run))?;
+    write_file(&dir.join("metrics.csv"), &metrics::metrics_csv(run))?;
     Ok(())
 }
 

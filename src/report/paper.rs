@@ -61,6 +61,19 @@ pub const STATE_LABELS: [&str; 6] = [
     "ω (rad/s)",
 ];
 
+/// Short names of the six states, in the order of `VehicleState::to_array`.
+pub const STATE_NAMES: [&str; 6] = ["x", "y", "θ", "vx", "vy", "ω"];
+
+/// Axis labels of the six states in plots (θ in radians, as computed).
+pub const PLOT_LABELS: [&str; 6] = [
+    "x (m)",
+    "y (m)",
+    "θ (rad)",
+    "vx (m/s)",
+    "vy (m/s)",
+    "ω (rad/s)",
+];
+
 #[cfg(test)]
 mod tests {
     use super::*;

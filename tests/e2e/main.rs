@@ -11,6 +11,7 @@ mod configs;
 mod dataset;
 mod profile;
 mod reproduce;
+mod safety;
 mod simulate;
 mod svr;
 mod train;
