@@ -16,6 +16,49 @@ pub const EXIT_USAGE: u8 = 2;
 /// drive`'s safety stop and failed set-up).
 pub const EXIT_INVALID_DATA: u8 = 5;
 
+/// Exit code of `drive` stopped by Ctrl-C (SIGINT): 128 + 2, the shell convention.
+pub const EXIT_SIGINT: u8 = 130;
+/// Exit code of `drive` stopped by SIGTERM: 128 + 15.
+pub const EXIT_SIGTERM: u8 = 143;
+
+/// Which signal ended a run: none yet, SIGINT or SIGTERM.
+static SIGNAL: std::sync::atomic::AtomicU8 = std::sync::atomic::AtomicU8::new(0);
+
+/// Completes on Ctrl-C (SIGINT) or SIGTERM and remembers which ([`stop_signal`]).
+pub async fn shutdown_signal() {
+    use std::sync::atomic::Ordering;
+    let ctrl_c = tokio::signal::ctrl_c();
+    #[cfg(unix)]
+    {
+        match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
+            Ok(mut term) => {
+                tokio::select! {
+                    _ = ctrl_c => SIGNAL.store(EXIT_SIGINT, Ordering::SeqCst),
+                    _ = term.recv() => SIGNAL.store(EXIT_SIGTERM, Ordering::SeqCst),
+                }
+            }
+            Err(_) => {
+                let _ = ctrl_c.await;
+                SIGNAL.store(EXIT_SIGINT, Ordering::SeqCst);
+            }
+        }
+    }
+    #[cfg(not(unix))]
+    {
+        let _ = ctrl_c.await;
+        SIGNAL.store(EXIT_SIGINT, Ordering::SeqCst);
+    }
+}
+
+/// The signal that [`shutdown_signal`] saw, with its exit code: `("SIGTERM", 143)`, or
+/// `("Ctrl-C (SIGINT)", 130)` (also when none was seen).
+pub fn stop_signal() -> (&'static str, u8) {
+    match SIGNAL.load(std::sync::atomic::Ordering::SeqCst) {
+        EXIT_SIGTERM => ("SIGTERM", EXIT_SIGTERM),
+        _ => ("Ctrl-C (SIGINT)", EXIT_SIGINT),
+    }
+}
+
 /// The longest expression text echoed in an error message; longer ones are cut.
 const ECHO_CHARS: usize = 120;
 

@@ -18,8 +18,6 @@ use indicatif::{ProgressBar, ProgressStyle};
 use crate::cli::files::{self, FilePlan};
 use crate::cmd::emulate;
 
-/// Exit code when the drive was stopped by Ctrl-C / SIGTERM.
-pub const EXIT_SHUTDOWN: u8 = 130;
 /// Exit code of a safety stop (heartbeat, fault, stale feedback, bus-off, run error).
 pub const EXIT_SAFETY_STOP: u8 = 3;
 /// Exit code when start-up (boot-up, SDO configuration, enable) failed.
@@ -86,7 +84,7 @@ pub enum ExprUnit {
 pub fn exit_code(reason: &StopReason) -> ExitCode {
     match reason {
         StopReason::Completed => ExitCode::SUCCESS,
-        StopReason::Shutdown => ExitCode::from(EXIT_SHUTDOWN),
+        StopReason::Shutdown => ExitCode::from(crate::cli::stop_signal().1),
         StopReason::SetupFailed(_) => ExitCode::from(EXIT_SETUP_FAILED),
         _ => ExitCode::from(EXIT_SAFETY_STOP),
     }
@@ -94,7 +92,15 @@ pub fn exit_code(reason: &StopReason) -> ExitCode {
 
 fn print_report(report: &DriveReport, record: &std::path::Path) {
     println!("drive: stop-reason={}", report.reason.kind());
-    println!("drive: {}", report.reason);
+    match report.reason {
+        StopReason::Shutdown => {
+            println!(
+                "drive: shutdown requested ({})",
+                crate::cli::stop_signal().0
+            )
+        }
+        _ => println!("drive: {}", report.reason),
+    }
     println!(
         "drive: cycles={} samples={} clamped={} missed-feedback={} pose={}",
         report.cycles,
@@ -274,7 +280,7 @@ pub fn run(args: Args) -> Result<ExitCode> {
                     &cfg,
                     profile,
                     &opts,
-                    emulate::shutdown_signal(),
+                    crate::cli::shutdown_signal(),
                     &mut progress,
                 )
                 .await
@@ -300,7 +306,7 @@ pub fn run(args: Args) -> Result<ExitCode> {
                     &cfg,
                     profile,
                     &opts,
-                    emulate::shutdown_signal(),
+                    crate::cli::shutdown_signal(),
                     &mut progress,
                 )
                 .await;

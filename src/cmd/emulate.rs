@@ -130,29 +130,6 @@ pub fn vehicle(
     Ok(VehicleEmulator::new(&cfg, plant, &faults)?)
 }
 
-/// Completes on Ctrl-C or SIGTERM.
-pub async fn shutdown_signal() {
-    let ctrl_c = tokio::signal::ctrl_c();
-    #[cfg(unix)]
-    {
-        match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
-            Ok(mut term) => {
-                tokio::select! {
-                    _ = ctrl_c => {}
-                    _ = term.recv() => {}
-                }
-            }
-            Err(_) => {
-                let _ = ctrl_c.await;
-            }
-        }
-    }
-    #[cfg(not(unix))]
-    {
-        let _ = ctrl_c.await;
-    }
-}
-
 /// Run `dslv emulate`.
 pub fn run(args: Args) -> Result<()> {
     let iface = match BusSpec::parse(&args.bus)? {
@@ -193,7 +170,7 @@ pub fn run(args: Args) -> Result<()> {
                 args.faults.join(" ")
             }
         );
-        dslv_can::run_emulator(bus, emu, duration, shutdown_signal()).await
+        dslv_can::run_emulator(bus, emu, duration, crate::cli::shutdown_signal()).await
     })?;
     println!(
         "emulate: stopped after {:.1} s ({} frames received, {} sent, {} wake-ups)",

@@ -287,7 +287,7 @@ pub fn run(args: Args) -> Result<()> {
 /// words (the config check would name `sample_interval_s`, which the user did not set).
 fn check_dt_ms(dt_ms: f64, sample_interval_s: f64) -> Result<()> {
     if !(dt_ms.is_finite() && dt_ms > 0.0) {
-        bail!("--dt-ms {dt_ms}: expected a step > 0 ms");
+        bail!("--dt-ms {dt_ms}: expected a step > 0 ms (integration.dt_ms)");
     }
     let ratio = sample_interval_s * 1e3 / dt_ms;
     if (ratio - ratio.round()).abs() > 1e-9 * ratio.max(1.0) || ratio.round() < 1.0 {

@@ -87,7 +87,9 @@ fn info_reports_a_series_that_does_not_validate() {
     let mut text = std::fs::read_to_string(repo_path(GAPPY_CSV)).unwrap();
     text.push_str("1.0,0,0,0,0,0,0,0,0\n");
     std::fs::write(&f, text).unwrap();
-    let r = ok(&["dataset", "info", s(&f)]);
+    // The report is printed, and the exit code (5) tells scripts the file is not valid.
+    let r = crate::common::run(&["dataset", "info", s(&f)]);
+    assert_eq!(r.code, Some(5), "{}", r.stderr);
     let v = line_with(&r.stdout, "validation:");
     assert!(v.contains("FAILED") && v.contains("sample 45"), "{v}");
 }
@@ -99,11 +101,14 @@ fn convert_round_trip_keeps_every_value() {
     let m1 = msgpack_copy(d);
     let c2 = d.join("back.csv");
     let m2 = d.join("again.msgpack");
-    ok_in(d, &["dataset", "convert", s(&m1), s(&c2)]);
+    // The CSV holds the rows; its sidecar (--csv-meta) the metadata, so the round trip
+    // gives the same file again.
+    ok_in(d, &["dataset", "convert", s(&m1), s(&c2), "--csv-meta"]);
     ok_in(d, &["dataset", "convert", s(&c2), s(&m2)]);
     assert_eq!(std::fs::read(&m1).unwrap(), std::fs::read(&m2).unwrap());
     // The data rows of the CSV come back byte for byte (the examples are written in
-    // shortest round-trip form); only the free comment line is dropped.
+    // shortest round-trip form); the metadata lines of the old-style example went to the
+    // sidecar.
     let orig = std::fs::read_to_string(repo_path(TURN_CSV)).unwrap();
     let back = std::fs::read_to_string(&c2).unwrap();
     let data = |t: &str| {
@@ -138,7 +143,8 @@ fn truncated_msgpack_is_an_error_and_recover_keeps_the_complete_records() {
     let dir = tempdir();
     let full = std::fs::read(msgpack_copy(dir.path())).unwrap();
     let cut = dir.path().join("cut.msgpack");
-    std::fs::write(&cut, &full[..full.len() - 7]).unwrap();
+    // Cut the 16-byte end record and 7 bytes of the last sample record.
+    std::fs::write(&cut, &full[..full.len() - 16 - 7]).unwrap();
     let r = fails(&["dataset", "info", s(&cut)]);
     assert!(r.stderr.contains("record 100"), "{}", r.stderr);
     assert!(
@@ -182,7 +188,7 @@ fn wrong_version_msgpack_is_an_error() {
     std::fs::write(&f, bytes).unwrap();
     let r = fails(&["dataset", "info", s(&f)]);
     assert!(r.stderr.contains("format version 7"), "{}", r.stderr);
-    assert!(r.stderr.contains("expected version 1"), "{}", r.stderr);
+    assert!(r.stderr.contains("expected version 2"), "{}", r.stderr);
 }
 
 #[test]
@@ -195,8 +201,9 @@ fn corrupt_and_foreign_msgpack_are_errors() {
 
     let mut bytes = std::fs::read(msgpack_copy(dir.path())).unwrap();
     // A record without track telemetry is 85 bytes: fixarray(4), f64 t, fixarray(6) of
-    // f64, fixarray(2) of f64, nil. Turn the last record's f64 time marker into a string.
-    let last = bytes.len() - 85;
+    // f64, fixarray(2) of f64, nil; the 16-byte end record follows it. Turn the last
+    // record's f64 time marker into a string.
+    let last = bytes.len() - 16 - 85;
     assert_eq!(bytes[last], 0x94);
     bytes[last + 1] = 0xa3;
     let f = dir.path().join("corrupt.msgpack");
@@ -248,12 +255,12 @@ fn unsupported_csv_version_is_an_error() {
     let text = std::fs::read_to_string(repo_path(TURN_CSV)).unwrap();
     std::fs::write(
         &f,
-        text.replace("# format_version: 1", "# format_version: 2"),
+        text.replace("# format_version: 1", "# format_version: 9"),
     )
     .unwrap();
     let r = fails(&["dataset", "info", s(&f)]);
     assert!(
-        r.stderr.contains("line 1: format version 2"),
+        r.stderr.contains("line 1: format version 9"),
         "{}",
         r.stderr
     );
@@ -267,11 +274,7 @@ fn convert_into_a_missing_folder_is_an_error() {
         dir.path(),
         &["dataset", "convert", s(&repo_path(TURN_CSV)), s(&out)],
     );
-    assert!(
-        r.stderr.contains("cannot write the converted trajectory"),
-        "{}",
-        r.stderr
-    );
+    assert!(r.stderr.contains("does not exist"), "{}", r.stderr);
 }
 
 #[test]

@@ -144,6 +144,6 @@ fn unwritable_output_is_an_error_and_leaves_nothing() {
         dir.path(),
         &["profile", "1", "--to", "1", "--step", "1", "-o", s(&out)],
     );
-    assert!(r.stderr.contains("caused by"), "{}", r.stderr);
+    assert!(r.stderr.contains("does not exist"), "{}", r.stderr);
     assert!(!out.exists());
 }

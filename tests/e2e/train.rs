@@ -70,7 +70,11 @@ fn trained_model_beats_persistence_on_every_state() {
             s(&model),
         ],
     );
-    assert!(out.stdout.contains("model written to"), "{}", out.stdout);
+    assert!(
+        out.stderr.contains(&format!("wrote {}", model.display())),
+        "{}",
+        out.stderr
+    );
 
     let m = MotionModel::load(&model).expect("the model loads");
     let e = evaluate(&m, std::slice::from_ref(&traj), EvalBlock::Test).expect("it evaluates");
@@ -113,11 +117,13 @@ fn trained_model_beats_persistence_on_every_state() {
         ok_in(dir.path(), &args);
         let text = std::fs::read_to_string(&csv).expect("the predictions exist");
         let mut lines = text.lines();
+        // The trajectory CSV header: the predictions read back as a trajectory.
         assert_eq!(
             lines.next(),
-            Some("t_s,x_m,y_m,theta_rad,vx_mps,vy_mps,omega_radps")
+            Some("t_s,x_m,y_m,theta_rad,vx_mps,vy_mps,omega_radps,f_left_n,f_right_n")
         );
         assert_eq!(lines.count(), traj.samples.len());
+        ok_in(dir.path(), &["dataset", "info", s(&csv)]);
     }
 }
 
