@@ -12,7 +12,7 @@ use dslv_can::{
     ExprReading, GatewayConfig, LoopbackHub, Phase, Setpoint, SocketCanBus, StopReason,
 };
 use dslv_sim::{Scenario, SimConfig};
-use dslv_types::{DriveExpr, Seconds};
+use dslv_types::{DriveExpr, Seconds, TrackCommand};
 use indicatif::{ProgressBar, ProgressStyle};
 
 use crate::cmd::emulate;
@@ -133,12 +133,12 @@ impl DriveProfile for ScenarioProfile {
     }
 
     fn setpoint(&mut self, t: Seconds) -> Setpoint {
-        let (c, t) = (&self.config, t.0);
-        match c.drive_forces(&self.left, &self.right, t) {
-            Some(forces) => Setpoint::Forces(forces),
-            None => Setpoint::BeltSpeeds(BeltSpeeds {
-                left: c.belt_speed(self.left.eval(t)),
-                right: c.belt_speed(self.right.eval(t)),
+        let program = self.config.program(self.left.clone(), self.right.clone());
+        match program.command(t) {
+            TrackCommand::Forces(forces) => Setpoint::Forces(forces),
+            TrackCommand::BeltSpeeds(v) => Setpoint::BeltSpeeds(BeltSpeeds {
+                left: v.left,
+                right: v.right,
             }),
         }
     }

@@ -10,7 +10,7 @@ use dslv_can::{
     TrackMotion, VehicleEmulator,
 };
 use dslv_sim::{Scenario, SimConfig, Simulator};
-use dslv_types::{DriveForces, RadiansPerSecond, Seconds};
+use dslv_types::{BeltSpeeds, DriveForces, RadiansPerSecond, Seconds, TrackCommand};
 
 /// Arguments of `dslv emulate`.
 #[derive(Debug, clap::Args)]
@@ -40,9 +40,9 @@ pub struct Args {
     pub duration: Option<f64>,
 }
 
-/// [`Plant`] over the dslv-sim simulator: forces (drives in a torque mode,
-/// `Simulator::step`) or belt speeds (drives in cyclic synchronous velocity, held by the
-/// simulator's force-limited speed servos, `Simulator::step_speeds`) in; state, sprocket
+/// [`Plant`] over the dslv-sim simulator: forces (drives in a torque mode) or belt speeds
+/// (drives in cyclic synchronous velocity, held by the simulator's force-limited speed
+/// servos), as a `TrackCommand` to `Simulator::step`, in; state, sprocket
 /// motion and the forces applied out. Which one the drives use is decided on the bus, by
 /// the mode the gateway writes, whatever the simulator config's `drive.unit`.
 pub struct SimPlant {
@@ -71,15 +71,14 @@ impl Plant for SimPlant {
         let plant_err = |e: dslv_sim::SimError| CanError::Plant(e.to_string());
         let mut applied = DriveForces::default();
         for _ in 0..steps {
-            applied = match command {
-                PlantCommand::Forces(f) => {
-                    self.sim.step(f).map_err(plant_err)?;
-                    f
-                }
-                PlantCommand::BeltSpeeds(v) => {
-                    self.sim.step_speeds(v.left, v.right).map_err(plant_err)?
-                }
+            let command = match command {
+                PlantCommand::Forces(f) => TrackCommand::Forces(f),
+                PlantCommand::BeltSpeeds(v) => TrackCommand::BeltSpeeds(BeltSpeeds {
+                    left: v.left,
+                    right: v.right,
+                }),
             };
+            applied = self.sim.step(command).map_err(plant_err)?;
         }
         let tracks = self.sim.tracks();
         let motion = |t: &dslv_types::TrackTelemetry| TrackMotion {

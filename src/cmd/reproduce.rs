@@ -295,11 +295,9 @@ pub fn run(args: Args) -> Result<()> {
             description: format!(
                 "{description}; drive values read as {} (docs/modelling.md)",
                 match scenario.config.drive.unit {
-                    dslv_sim::DriveUnit::SprocketSpeedDegps =>
+                    dslv_types::DriveReading::SprocketSpeedDegps =>
                         "sprocket speeds in deg/s held by speed servos, whose forces are the recorded drive forces",
-                    dslv_sim::DriveUnit::SprocketForceN => "track forces in N",
-                    dslv_sim::DriveUnit::SprocketTorqueNm => "sprocket torques in N·m",
-                    dslv_sim::DriveUnit::SprocketTorqueNmm => "sprocket torques in N·mm",
+                    other => other.describe(),
                 }
             ),
             left: scenario.left.source().to_string(),

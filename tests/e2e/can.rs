@@ -178,8 +178,9 @@ fn loopback_variable_scenario_holds_the_commanded_sprocket_speeds_and_spirals() 
             ("left", tracks.left.belt_speed.0, &s.left),
             ("right", tracks.right.belt_speed.0, &s.right),
         ] {
-            let a = s.config.belt_speed(expr.eval(prev.t.0)).0;
-            let b = s.config.belt_speed(expr.eval(x.t.0)).0;
+            let radius = dslv_types::Metres(s.config.tracks.sprocket_radius_m);
+            let a = s.config.drive.unit.to_si(expr.eval(prev.t.0), radius);
+            let b = s.config.drive.unit.to_si(expr.eval(x.t.0), radius);
             assert!(
                 got > a.min(b) - BELT_SPEED_TOL_MPS && got < a.max(b) + BELT_SPEED_TOL_MPS,
                 "t {}: {side} belt {got} m/s, commanded {a}..{b}",

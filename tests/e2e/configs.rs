@@ -46,7 +46,7 @@ fn check_train_config(_path: &Path, text: &str) -> Result<(), String> {
 /// `configs/vehicle/*.toml`, `configs/soil/*.toml` -> `dslv_sim::SimConfig` over the
 /// defaults (unknown keys denied, `validate()`).
 fn check_sim_config(_path: &Path, text: &str) -> Result<(), String> {
-    dslv_sim::SimConfig::from_toml_str(text)
+    dslv_sim::SimConfig::from_toml(text)
         .map(|_| ())
         .map_err(|e| e.to_string())
 }

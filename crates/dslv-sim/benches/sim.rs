@@ -7,7 +7,7 @@ use std::time::Instant;
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use dslv_sim::{Scenario, SimConfig, Simulator, simulate};
-use dslv_types::{DriveForces, Newtons, Seconds};
+use dslv_types::{DriveExpr, DriveForces, Newtons, Seconds, TrackCommand};
 
 fn one_step(c: &mut Criterion) {
     let mut group = c.benchmark_group("step");
@@ -15,10 +15,10 @@ fn one_step(c: &mut Criterion) {
         let mut config = SimConfig::default();
         config.tracks.shoes_per_track = shoes;
         let mut sim = Simulator::new(&config).expect("default config");
-        let drive = DriveForces {
+        let drive = TrackCommand::Forces(DriveForces {
             left: Newtons(50.0),
             right: Newtons(80.0),
-        };
+        });
         for _ in 0..1000 {
             sim.step(drive).expect("warm-up");
         }
@@ -29,15 +29,14 @@ fn one_step(c: &mut Criterion) {
     // The default speed reading: belts at 50 and 80 deg/s held by the speed servos.
     let config = SimConfig::default();
     let mut sim = Simulator::new(&config).expect("default config");
-    let (left, right) = (config.belt_speed(50.0), config.belt_speed(80.0));
+    let speeds = config
+        .program(DriveExpr::constant(50.0), DriveExpr::constant(80.0))
+        .command(Seconds(0.0));
     for _ in 0..1000 {
-        sim.step_speeds(left, right).expect("warm-up");
+        sim.step(speeds).expect("warm-up");
     }
     group.bench_function("2x24_shoes_speed_servo", |b| {
-        b.iter(|| {
-            sim.step_speeds(black_box(left), black_box(right))
-                .expect("step")
-        })
+        b.iter(|| sim.step(black_box(speeds)).expect("step"))
     });
     group.finish();
 }

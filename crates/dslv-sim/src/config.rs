@@ -5,6 +5,8 @@ use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
+use dslv_types::{DriveExpr, DriveProgram, DriveReading, Metres};
+
 use crate::error::SimError;
 
 /// Standard gravity \[m/s²\].
@@ -272,35 +274,15 @@ impl WaterParameters {
     }
 }
 
-/// How the raw values of the drive expressions are read: as track drive forces, or as
-/// sprocket speeds that a speed servo holds.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum DriveUnit {
-    /// The value is the track's tractive drive force at the sprocket \[N\] (the seed's
-    /// constant drives then give 0.38 m/s, inside the 0.1–0.4 m/s range of its CFD, but the
-    /// variable scenario's spiral tightens instead of widening: docs/simulator.md).
-    SprocketForceN,
-    /// The value is the sprocket torque \[N·m\]; force = value / sprocket radius.
-    SprocketTorqueNm,
-    /// The value is the sprocket torque in RecurDyn's N·mm; force = value / 1000 / radius.
-    SprocketTorqueNmm,
-    /// The value is the sprocket's angular speed \[deg/s\], held by a speed servo (a
-    /// RecurDyn velocity motion on the sprocket joint): belt speed = value in rad/s ×
-    /// `tracks.sprocket_radius_m` (the seed's constant drives give 0.131 and 0.209 m/s, the
-    /// variable ones up to 0.340 m/s, inside its 0.1–0.4 m/s CFD range). The servo's force,
-    /// limited by `drive.servo_max_torque_nm`, is what trajectories record as the drive.
-    /// The default: the only reading under which the seed's Figure 10 shapes appear.
-    #[default]
-    SprocketSpeedDegps,
-}
-
 /// Reading of the drive values.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct DriveParameters {
-    /// Unit of the drive expressions' values. Default `sprocket_speed_degps`.
-    pub unit: DriveUnit,
+    /// How the drive expressions' values are read (`sprocket_speed_degps`, the default:
+    /// sprocket speeds in deg/s held by the speed servo, the only reading under which the
+    /// seed's Figure 10 shapes appear; `sprocket_force_n`, `sprocket_torque_nm`,
+    /// `sprocket_torque_nmm`: forces on the belt). See docs/modelling.md.
+    pub unit: DriveReading,
     /// Largest sprocket torque the speed servo of `sprocket_speed_degps` can apply (the
     /// motor and reducer's capacity) \[N·m\]; the belt force limit is this over
     /// `tracks.sprocket_radius_m`. Default 170, the reducer's maximum torque of the seed's
@@ -312,16 +294,9 @@ pub struct DriveParameters {
 impl Default for DriveParameters {
     fn default() -> Self {
         Self {
-            unit: DriveUnit::default(),
+            unit: DriveReading::default(),
             servo_max_torque_nm: 170.0,
         }
-    }
-}
-
-impl DriveUnit {
-    /// Whether the values are sprocket speeds held by the speed servo (not forces).
-    pub fn is_speed(self) -> bool {
-        matches!(self, DriveUnit::SprocketSpeedDegps)
     }
 }
 
@@ -384,6 +359,7 @@ fn check(field: &'static str, v: f64, ok: bool, expected: &'static str) -> Resul
             field,
             value: v.to_string(),
             expected,
+            location: None,
         })
     }
 }
@@ -431,11 +407,16 @@ impl SimConfig {
     }
 
     /// Parses a complete or partial TOML configuration over the defaults.
-    pub fn from_toml_str(text: &str) -> Result<Self, SimError> {
+    ///
+    /// Errors: [`SimError::Toml`] (syntax, unknown keys, wrong types: the message shows the
+    /// line with a caret) or [`SimError::InvalidConfig`] (a value out of range: the field,
+    /// the value, the allowed range and the line it was set on).
+    pub fn from_toml(text: &str) -> Result<Self, SimError> {
         Self::default().merged_with_toml(text, "config text")
     }
 
-    /// Reads a TOML file over the defaults.
+    /// Reads a TOML file over the defaults (see [`SimConfig::from_toml`] for the errors,
+    /// plus [`SimError::Io`]).
     pub fn load(path: &Path) -> Result<Self, SimError> {
         Self::default().merged_with_file(path)
     }
@@ -451,12 +432,24 @@ impl SimConfig {
     }
 
     /// A copy of `self` with the keys present in `text` (TOML) replaced; `what` names the
-    /// text in errors. The result is validated.
+    /// text in errors. The result is validated; an invalid value names the line of `text`
+    /// that set it.
     pub fn merged_with_toml(&self, text: &str, what: &str) -> Result<Self, SimError> {
+        self.merged(text, what)
+            .map_err(|e| e.located(|field| locate_key(text, what, field)))
+    }
+
+    /// [`SimConfig::merged_with_toml`] without locating invalid values (for text that is not
+    /// the user's own, such as a scenario's re-serialised `[config]` table).
+    pub(crate) fn merged(&self, text: &str, what: &str) -> Result<Self, SimError> {
         let toml_err = |message: String| SimError::Toml {
             what: what.to_string(),
             message,
         };
+        // Parsing the text alone into the (all-default) typed config first reports unknown
+        // keys and wrong types with the text's own line and a caret; after the merge below
+        // the spans would be lost.
+        toml::from_str::<SimConfig>(text).map_err(|e| toml_err(e.to_string()))?;
         let overlay: toml::Table = toml::from_str(text).map_err(|e| toml_err(e.to_string()))?;
         let mut base = toml::Table::try_from(self).map_err(|e| toml_err(e.to_string()))?;
         merge(&mut base, overlay);
@@ -465,6 +458,17 @@ impl SimConfig {
             .map_err(|e: toml::de::Error| toml_err(e.to_string()))?;
         merged.validate()?;
         Ok(merged)
+    }
+
+    /// The drive program of these two expressions under this config's reading
+    /// (`drive.unit`) and sprocket radius: the command for every instant.
+    pub fn program(&self, left: DriveExpr, right: DriveExpr) -> DriveProgram {
+        DriveProgram {
+            left,
+            right,
+            reading: self.drive.unit,
+            sprocket_radius: Metres(self.tracks.sprocket_radius_m),
+        }
     }
 
     /// The configuration as TOML text (what trajectory files record).
@@ -490,6 +494,7 @@ impl SimConfig {
                 field: "tracks.shoes_per_track",
                 value: n.to_string(),
                 expected: "an integer in 2..=256",
+                location: None,
             });
         }
         positive("tracks.shoe_mass_kg", t.shoe_mass_kg)?;
@@ -572,10 +577,55 @@ impl SimConfig {
                 field: "integration.solver_iterations",
                 value: i.solver_iterations.to_string(),
                 expected: "an integer in 1..=16",
+                location: None,
             });
         }
         Ok(())
     }
+}
+
+/// Where `field` (`section.key` or a top-level `key`) is set in the TOML `text`: the
+/// line, shown with a caret under the key, as the TOML parser shows its own errors.
+/// `None` when the text does not set it (the value came from the base config).
+fn locate_key(text: &str, what: &str, field: &str) -> Option<String> {
+    let (section, key) = field.rsplit_once('.').unwrap_or(("", field));
+    let mut current = String::new();
+    for (i, line) in text.lines().enumerate() {
+        let trimmed = line.trim_start();
+        if let Some(rest) = trimmed.strip_prefix('[') {
+            current = rest
+                .split(']')
+                .next()
+                .unwrap_or("")
+                .trim()
+                .trim_matches('"')
+                .to_string();
+            continue;
+        }
+        let (lhs, _) = match trimmed.split_once('=') {
+            Some(kv) => kv,
+            None => continue,
+        };
+        let lhs = lhs.trim().trim_matches('"');
+        // Either `key = ..` under `[section]`, or a dotted `section.key = ..` at the top.
+        let full = if current.is_empty() {
+            lhs.to_string()
+        } else {
+            format!("{current}.{lhs}")
+        };
+        if full == field || (section.is_empty() && current.is_empty() && lhs == key) {
+            let col = line.len() - trimmed.len();
+            let n = i + 1;
+            let gutter = " ".repeat(n.to_string().len());
+            return Some(format!(
+                "{what}, line {n}, column {}\n{gutter} |\n{n} | {line}\n{gutter} | {}{}",
+                col + 1,
+                " ".repeat(col),
+                "^".repeat(lhs.len().max(1))
+            ));
+        }
+    }
+    None
 }
 
 fn merge(base: &mut toml::Table, overlay: toml::Table) {
@@ -632,26 +682,72 @@ mod tests {
 
     #[test]
     fn unknown_keys_and_bad_values_are_named() {
-        let e = SimConfig::from_toml_str("[tracks]\nshoes = 3\n").expect_err("unknown");
+        let e = SimConfig::from_toml("[tracks]\nshoes = 3\n").expect_err("unknown");
         assert!(e.to_string().contains("shoes"), "{e}");
-        let e = SimConfig::from_toml_str("[vehicle]\nmass_kg = -1.0\n").expect_err("neg");
+        let e = SimConfig::from_toml("[vehicle]\nmass_kg = -1.0\n").expect_err("neg");
         assert!(e.to_string().contains("vehicle.mass_kg"), "{e}");
-        let e = SimConfig::from_toml_str("[vehicle]\nmass_kg = nan\n").expect_err("nan");
+        let e = SimConfig::from_toml("[vehicle]\nmass_kg = nan\n").expect_err("nan");
         assert!(e.to_string().contains("vehicle.mass_kg"), "{e}");
-        let e = SimConfig::from_toml_str("[integration]\nsample_interval_s = 0.0033\n")
+        let e = SimConfig::from_toml("[integration]\nsample_interval_s = 0.0033\n")
             .expect_err("not a multiple");
         assert!(e.to_string().contains("sample_interval_s"), "{e}");
-        let e = SimConfig::from_toml_str("[drive]\nunit = \"furlongs\"\n").expect_err("unit");
+        let e = SimConfig::from_toml("[drive]\nunit = \"furlongs\"\n").expect_err("unit");
         assert!(e.to_string().contains("furlongs"), "{e}");
         for bad in ["-1.0", "0.0", "nan", "inf"] {
             let text =
                 format!("[drive]\nunit = \"sprocket_speed_degps\"\nservo_max_torque_nm = {bad}\n");
-            let e = SimConfig::from_toml_str(&text).expect_err("servo limit");
+            let e = SimConfig::from_toml(&text).expect_err("servo limit");
             assert!(
                 e.to_string().contains("drive.servo_max_torque_nm"),
                 "{bad}: {e}"
             );
         }
+    }
+
+    #[test]
+    fn toml_errors_show_the_line_with_a_caret_and_bad_values_their_range() {
+        let text = "[vehicle]\nmass_kg = 1600.0\n\n[tracks]\nshoes = 3\n";
+        let e = SimConfig::from_toml(text)
+            .expect_err("unknown key")
+            .to_string();
+        assert!(e.contains("line 5"), "{e}");
+        assert!(e.contains("shoes = 3") && e.contains('^'), "{e}");
+        let e = SimConfig::from_toml("[soil]\nn = \"high\"\n")
+            .expect_err("wrong type")
+            .to_string();
+        assert!(e.contains("line 2") && e.contains('^'), "{e}");
+        let text = "seed = 3\n[water]\ndensity_kg_m3 = 1000.0\n  yaw_drag_nms2 = -4.0\n";
+        let e = SimConfig::from_toml(text).expect_err("negative");
+        match &e {
+            SimError::InvalidConfig {
+                field,
+                value,
+                expected,
+                location: Some(at),
+            } => {
+                assert_eq!(*field, "water.yaw_drag_nms2");
+                assert_eq!(value, "-4");
+                assert_eq!(*expected, "a finite number >= 0");
+                assert!(at.contains("line 4, column 3"), "{at}");
+                assert!(at.contains("  yaw_drag_nms2 = -4.0"), "{at}");
+                assert!(at.contains("|   ^^^^^^^^^^^^^"), "{at}");
+            }
+            other => panic!("not located: {other}"),
+        }
+        let shown = e.to_string();
+        assert!(
+            shown.contains("water.yaw_drag_nms2 = -4") && shown.contains("line 4"),
+            "{shown}"
+        );
+        // A value that is wrong because of another key's value is reported without a line
+        // when the text does not set it.
+        let e = SimConfig::prototype()
+            .merged_with_toml("[integration]\ndt_ms = 7.0\n", "t")
+            .expect_err("not a multiple");
+        assert!(
+            matches!(&e, SimError::InvalidConfig { field, location: None, .. } if *field == "integration.sample_interval_s"),
+            "{e}"
+        );
     }
 
     #[test]
@@ -675,7 +771,7 @@ mod tests {
     #[test]
     fn toml_round_trip_is_lossless() {
         let c = SimConfig::prototype();
-        assert_eq!(SimConfig::from_toml_str(&c.to_toml()).expect("parse"), c);
+        assert_eq!(SimConfig::from_toml(&c.to_toml()).expect("parse"), c);
     }
 
     #[test]

@@ -4,21 +4,29 @@ use std::path::PathBuf;
 #[derive(Debug, thiserror::Error)]
 pub enum SimError {
     /// A configuration value is NaN, negative or outside its allowed range.
-    #[error("invalid config value {field} = {value}: {expected}")]
+    #[error(
+        "invalid config value {field} = {value}: expected {expected}{}",
+        location.as_ref().map(|l| format!("\n  --> {l}")).unwrap_or_default()
+    )]
     InvalidConfig {
         /// Dotted path of the field, for example `tracks.shoes_per_track`.
         field: &'static str,
         /// The offending value, as text.
         value: String,
-        /// What the field must be.
+        /// What the field must be: its allowed range.
         expected: &'static str,
+        /// Where the value was set (text name, line and column, the line with a caret),
+        /// when it came from TOML text.
+        location: Option<String>,
     },
-    /// A TOML configuration or scenario text could not be parsed.
+    /// A TOML configuration or scenario text could not be parsed (syntax, unknown key,
+    /// wrong type).
     #[error("cannot parse {what}: {message}")]
     Toml {
         /// What was being parsed (a path or a description).
         what: String,
-        /// The parser's message, with line and column.
+        /// The parser's message: line and column, the line with a caret under the error,
+        /// and what was expected.
         message: String,
     },
     /// A configuration file could not be read.
@@ -37,8 +45,8 @@ pub enum SimError {
         /// The known names, comma separated.
         known: String,
     },
-    /// A drive force given to `Simulator::step`, a belt speed given to
-    /// `Simulator::step_speeds`, or a drive expression's value, is not finite.
+    /// A drive force or belt speed given to `Simulator::step`, or a drive expression's
+    /// value, is not finite.
     #[error("drive value is not finite at t = {t_s} s: left {left}, right {right}")]
     NonFiniteDrive {
         /// Simulation time \[s\].
@@ -62,4 +70,25 @@ pub enum SimError {
         /// What was found non-finite or out of range.
         what: String,
     },
+}
+
+impl SimError {
+    /// An [`SimError::InvalidConfig`] without a location gets the one `locate` finds for
+    /// its field; every other error is returned as is.
+    pub(crate) fn located(self, locate: impl FnOnce(&str) -> Option<String>) -> Self {
+        match self {
+            SimError::InvalidConfig {
+                field,
+                value,
+                expected,
+                location: None,
+            } => SimError::InvalidConfig {
+                field,
+                value,
+                expected,
+                location: locate(field),
+            },
+            other => other,
+        }
+    }
 }

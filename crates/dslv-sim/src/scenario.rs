@@ -118,7 +118,7 @@ impl Scenario {
         let config = match file.config {
             Some(table) => {
                 let text = toml::to_string(&table).map_err(|e| toml_err(e.to_string()))?;
-                base.merged_with_toml(&text, what)?
+                base.merged(&text, what)?
             }
             None => base,
         };
@@ -180,7 +180,7 @@ mod tests {
             want.config.drive.unit.is_speed(),
             "built-in scenarios read speeds"
         );
-        want.config.drive.unit = crate::DriveUnit::SprocketForceN;
+        want.config.drive.unit = dslv_types::DriveReading::SprocketForceN;
         assert_eq!(file.left.source(), want.left.source());
         assert_eq!(file.right.source(), want.right.source());
         assert_eq!(file.duration, want.duration);

@@ -19,8 +19,8 @@ use rapier2d::prelude::{
 };
 
 use dslv_types::{
-    DriveForces, Metres, MetresPerSecond, Newtons, Radians, RadiansPerSecond, Seconds, TrackPair,
-    TrackTelemetry, VehicleState,
+    DriveForces, Metres, MetresPerSecond, Newtons, Radians, RadiansPerSecond, Seconds,
+    TrackCommand, TrackPair, TrackTelemetry, VehicleState,
 };
 
 use crate::config::SimConfig;
@@ -39,15 +39,6 @@ pub(crate) enum BeltMode {
     /// The belt speed is held at this value \[m/s\] (a speed-controlled test rig).
     #[cfg_attr(not(test), allow(dead_code))]
     Held(f64),
-}
-
-/// What drives a belt in one step.
-#[derive(Clone, Copy, Debug, PartialEq)]
-enum BeltCommand {
-    /// A sprocket drive force \[N\].
-    Force(f64),
-    /// A belt speed \[m/s\] held by the track's speed servo.
-    Speed(f64),
 }
 
 /// Hull kinematics at a step's start time (see `Simulator::start_kinematics`).
@@ -140,9 +131,9 @@ struct Derived {
 ///
 /// ```
 /// use dslv_sim::{SimConfig, Simulator};
-/// use dslv_types::{DriveForces, Newtons};
+/// use dslv_types::{DriveForces, Newtons, TrackCommand};
 /// let mut sim = Simulator::new(&SimConfig::default())?;
-/// let drive = DriveForces { left: Newtons(100.0), right: Newtons(100.0) };
+/// let drive = TrackCommand::Forces(DriveForces { left: Newtons(100.0), right: Newtons(100.0) });
 /// for _ in 0..200 {
 ///     sim.step(drive)?;
 /// }
@@ -477,70 +468,53 @@ impl Simulator {
         }
     }
 
-    /// Advances one step `dt` with the given track drive forces \[N\] (already interpreted).
+    /// Advances one step `dt` under `command` and returns the track drive forces \[N\]
+    /// applied in it: the commanded forces, or under [`TrackCommand::BeltSpeeds`] the
+    /// forces the speed servos applied.
     ///
     /// The scheme is a leapfrog (rapier's symplectic Euler read with velocities at half
     /// steps): forces from the positions and shear displacements at the step's start time
     /// `time()` update the hull and belt velocities, rapier moves the bodies, and the shear
-    /// displacements then advance with the new velocities. The drive is taken as acting at
-    /// `time()`, so callers sampling a drive profile should evaluate it there.
+    /// displacements then advance with the new velocities. The command is taken as acting
+    /// at `time()`, so callers sampling a drive profile should evaluate it there.
     ///
-    /// Errors: [`SimError::NonFiniteDrive`] for NaN or infinite forces;
-    /// [`SimError::Diverged`] when the state leaves the finite, physical range.
-    pub fn step(&mut self, drive: DriveForces) -> Result<(), SimError> {
-        if !drive.is_finite() {
-            return Err(SimError::NonFiniteDrive {
-                t_s: self.time().0,
-                left: drive.left.0,
-                right: drive.right.0,
-            });
-        }
-        self.advance([
-            BeltCommand::Force(drive.left.0),
-            BeltCommand::Force(drive.right.0),
-        ])
-        .map(|_| ())
-    }
-
-    /// Advances one step `dt` with both belts held at the given speeds \[m/s\] by the
-    /// tracks' speed servos, and returns the drive forces \[N\] the servos applied.
-    ///
-    /// The servo is an ideal velocity constraint with a force limit (a RecurDyn velocity
-    /// motion on the sprocket joint, behind a motor of finite torque): each step it applies
-    /// the sprocket force that brings the belt exactly to the commanded speed at the step's
-    /// end through the belt equation m_b dV/dt = F − R_int(V) − F_traction, clipped to
+    /// Belt speeds \[m/s\] are held by the tracks' speed servos, an ideal velocity
+    /// constraint with a force limit (a RecurDyn velocity motion on the sprocket joint,
+    /// behind a motor of finite torque): each step a servo applies the sprocket force that
+    /// brings its belt exactly to the commanded speed at the step's end through the belt
+    /// equation m_b dV/dt = F − R_int(V) − F_traction, clipped to
     /// ±`drive.servo_max_torque_nm` / `tracks.sprocket_radius_m`. While the limit is not
     /// reached the belt runs at the commanded speed; at the limit it accelerates as the
-    /// force-driven belt does. Commands are evaluated like [`Simulator::step`]'s forces, at
-    /// `time()`.
+    /// force-driven belt does.
     ///
-    /// Errors: [`SimError::NonFiniteDrive`] for NaN or infinite speeds;
-    /// [`SimError::Diverged`] as for [`Simulator::step`].
-    pub fn step_speeds(
-        &mut self,
-        left: MetresPerSecond,
-        right: MetresPerSecond,
-    ) -> Result<DriveForces, SimError> {
-        if !(left.0.is_finite() && right.0.is_finite()) {
+    /// Errors: [`SimError::NonFiniteDrive`] for NaN or infinite forces or speeds;
+    /// [`SimError::Diverged`] when the state leaves the finite, physical range.
+    pub fn step(&mut self, command: TrackCommand) -> Result<DriveForces, SimError> {
+        if !command.is_finite() {
+            let [left, right] = command.values();
             return Err(SimError::NonFiniteDrive {
                 t_s: self.time().0,
-                left: left.0,
-                right: right.0,
+                left,
+                right,
             });
         }
-        let f = self.advance([BeltCommand::Speed(left.0), BeltCommand::Speed(right.0)])?;
+        let f = self.advance(command)?;
         Ok(DriveForces {
             left: Newtons(f[0]),
             right: Newtons(f[1]),
         })
     }
 
-    /// The drive forces \[N\] the speed servos would apply in the next step for these
-    /// belt speeds \[m/s\] (what [`Simulator::step_speeds`] would return now).
-    pub(crate) fn servo_forces(&self, left: f64, right: f64) -> DriveForces {
+    /// The drive forces \[N\] the next step would apply under `command` (what
+    /// [`Simulator::step`] would return now).
+    pub(crate) fn forces_for(&self, command: TrackCommand) -> DriveForces {
+        let targets = match command {
+            TrackCommand::Forces(f) => return f,
+            TrackCommand::BeltSpeeds(v) => [v.left.0, v.right.0],
+        };
         let kin = self.start_kinematics();
         let mut f = [0.0; 2];
-        for (ti, (track, target)) in self.tracks.iter().zip([left, right]).enumerate() {
+        for (ti, (track, target)) in self.tracks.iter().zip(targets).enumerate() {
             // Summed in the order `advance` sums it, so the force is the same to the bit.
             let mut traction = 0.0;
             for k in 0..self.d.n {
@@ -582,8 +556,9 @@ impl Simulator {
         }
     }
 
-    /// One step with a force or a speed command per belt; returns the drive forces applied.
-    fn advance(&mut self, command: [BeltCommand; 2]) -> Result<[f64; 2], SimError> {
+    /// One step under a force or a speed command; returns the drive forces applied.
+    fn advance(&mut self, command: TrackCommand) -> Result<[f64; 2], SimError> {
+        let values = command.values();
         let dt = self.d.dt;
         let kin = self.start_kinematics();
         let Kinematics {
@@ -619,9 +594,11 @@ impl Simulator {
                 let fw = to_world(c, s, f);
                 self.world.bodies[self.shoes[ti * n + k]].add_force(v2(fw[0], fw[1]), false);
             }
-            track.drive = match command[ti] {
-                BeltCommand::Force(f) => f,
-                BeltCommand::Speed(target) => d.servo_force(track.belt_speed, target, traction),
+            track.drive = match command {
+                TrackCommand::Forces(_) => values[ti],
+                TrackCommand::BeltSpeeds(_) => {
+                    d.servo_force(track.belt_speed, values[ti], traction)
+                }
             };
             track.traction = traction;
             // Belt circulation: m_b dV/dt = F_drive − R_int(V) − traction, with the viscous

@@ -2,7 +2,10 @@
 //! Theory of Ground Vehicles, ch. 2 and 7) and numerical contracts. The check numbers are
 //! for the default vehicle: l = 2.0 m, b = 0.3 m, B = 1.3 m, A = 1.2 m², W = 490.5 N.
 
-use dslv_types::{DriveExpr, DriveForces, MetresPerSecond, Newtons, Seconds, Trajectory};
+use dslv_types::{
+    BeltSpeeds, DriveExpr, DriveForces, DriveReading, MetresPerSecond, Newtons, Seconds,
+    TrackCommand, Trajectory,
+};
 
 use crate::simulator::BeltMode;
 use crate::*;
@@ -16,6 +19,24 @@ const DT_HALVING_TOL_M: f64 = 1e-3;
 /// Yaw and lateral drift allowed with symmetric drives \[rad, m\] (f32 round-off).
 const SYMMETRY_TOL: f64 = 1e-6;
 const STEP_TOL: f64 = 1e-12;
+
+/// No drive force on either belt.
+fn idle() -> TrackCommand {
+    TrackCommand::Forces(DriveForces::default())
+}
+
+/// Both belts held at these speeds \[m/s\] by the speed servos.
+fn speeds(left: f64, right: f64) -> TrackCommand {
+    TrackCommand::BeltSpeeds(BeltSpeeds {
+        left: MetresPerSecond(left),
+        right: MetresPerSecond(right),
+    })
+}
+
+/// The drive program of a scenario under `config`'s reading.
+fn program(config: &SimConfig, s: &Scenario) -> dslv_types::DriveProgram {
+    config.program(s.left.clone(), s.right.clone())
+}
 
 fn rel_err(got: f64, want: f64) -> f64 {
     (got - want).abs() / want.abs()
@@ -36,7 +57,7 @@ fn quiet() -> SimConfig {
 /// `config` with the drive values read as track forces in N (the default reads sprocket
 /// speeds).
 fn force_reading(mut config: SimConfig) -> SimConfig {
-    config.drive.unit = DriveUnit::SprocketForceN;
+    config.drive.unit = DriveReading::SprocketForceN;
     config
 }
 
@@ -46,27 +67,40 @@ fn step_drive_values_reach_the_tracks_with_the_configured_unit() {
     let mut c = SimConfig::default();
     assert_eq!(
         c.drive.unit,
-        DriveUnit::SprocketSpeedDegps,
+        DriveReading::SprocketSpeedDegps,
         "the default reading"
     );
-    assert_eq!(c.drive_force(50.0), None, "a speed is not a force");
-    assert_eq!(c.drive_forces(&e, &e, 1.0), None);
-    c.drive.unit = DriveUnit::SprocketForceN;
+    let speed = c.program(e.clone(), e.clone()).command(Seconds(1.0));
+    assert!(
+        matches!(speed, TrackCommand::BeltSpeeds(_)),
+        "a speed is not a force: {speed:?}"
+    );
+    c.drive.unit = DriveReading::SprocketForceN;
+    let p = c.program(e.clone(), e.clone());
     for (t, want) in [
         (0.0025, 7.8125),
         (0.005, 25.0),
         (0.0075, 42.1875),
         (0.01, 50.0),
     ] {
+        let got = p.command(Seconds(t));
         assert!(
-            (c.drive_forces(&e, &e, t).expect("force").left.0 - want).abs() < STEP_TOL,
-            "t = {t}"
+            matches!(got, TrackCommand::Forces(f) if (f.left.0 - want).abs() < STEP_TOL),
+            "t = {t}: {got:?}"
         );
     }
-    c.drive.unit = DriveUnit::SprocketTorqueNm;
-    assert!((c.drive_force(50.0).expect("force").0 - 50.0 / 0.15).abs() < 1e-9);
-    c.drive.unit = DriveUnit::SprocketTorqueNmm;
-    assert!((c.drive_force(50_000.0).expect("force").0 - 50.0 / 0.15).abs() < 1e-9);
+    let force_at = |c: &SimConfig, raw: f64| {
+        c.program(DriveExpr::constant(raw), DriveExpr::constant(raw))
+            .command(Seconds(0.0))
+    };
+    c.drive.unit = DriveReading::SprocketTorqueNm;
+    assert!(
+        matches!(force_at(&c, 50.0), TrackCommand::Forces(f) if (f.left.0 - 50.0 / 0.15).abs() < 1e-9)
+    );
+    c.drive.unit = DriveReading::SprocketTorqueNmm;
+    assert!(
+        matches!(force_at(&c, 50_000.0), TrackCommand::Forces(f) if (f.left.0 - 50.0 / 0.15).abs() < 1e-9)
+    );
 }
 
 #[test]
@@ -95,7 +129,7 @@ fn rig_thrust(shoes: usize, i: f64) -> f64 {
     let steps = (12.0 / sim.dt().0) as usize;
     sim.hold_body_velocity(BELT_MPS * (1.0 - i), 0.0, 0.0);
     for _ in 0..steps {
-        sim.step(DriveForces::default()).expect("step");
+        sim.step(idle()).expect("step");
     }
     let [l, r] = sim.tractions();
     l + r
@@ -183,7 +217,7 @@ fn creep(pull_n: f64) -> (f64, f64) {
         let (mut sum, mut n) = (0.0, 0.0);
         while sim.time().0 < t_end - 0.5 * dt {
             sim.set_pull_fraction(dslv_types::step(sim.time().0, 0.0, 0.0, 10.0, 1.0));
-            sim.step(DriveForces::default()).expect("step");
+            sim.step(idle()).expect("step");
             if sim.time().0 > t_end - 5.0 {
                 sum += -sim.state().x.0;
                 n += 1.0;
@@ -224,7 +258,7 @@ fn held_turn(config: &SimConfig, v_inner: f64, v_outer: f64) -> f64 {
     let mut sim = Simulator::new(config).expect("sim");
     sim.set_belt_modes(BeltMode::Held(v_inner), BeltMode::Held(v_outer));
     while sim.time().0 < 40.0 {
-        sim.step(DriveForces::default()).expect("step");
+        sim.step(idle()).expect("step");
     }
     let s = sim.state();
     s.vx.0 / s.omega.0
@@ -260,12 +294,11 @@ fn skid_steering_follows_kinematics_on_stiff_soil_and_widens_with_slip() {
 fn force_driven_energy_balances_within_one_percent() {
     let s = Scenario::named("constant").expect("constant");
     let c = force_reading(s.config.clone());
+    let p = program(&c, &s);
     let mut sim = Simulator::new(&c).expect("sim");
     let e0 = sim.kinetic_energy();
     while sim.time().0 < 30.0 {
-        let t = sim.time().0;
-        sim.step(c.drive_forces(&s.left, &s.right, t).expect("force"))
-            .expect("step");
+        sim.step(p.command(sim.time())).expect("step");
     }
     let e = sim.energy();
     let ke = sim.kinetic_energy() - e0;
@@ -453,7 +486,10 @@ fn speed_reading_holds_the_belts_at_the_commanded_speed_and_records_the_servo_fo
     let c = s.config.clone();
     // 50 and 80 deg/s at the 0.15 m sprocket.
     let (want_l, want_r) = (50f64.to_radians() * 0.15, 80f64.to_radians() * 0.15);
-    assert!((c.belt_speed(50.0).0 - 0.1309).abs() < 1e-4);
+    assert!(
+        (DriveReading::SprocketSpeedDegps.to_si(50.0, dslv_types::Metres(0.15)) - 0.1309).abs()
+            < 1e-4
+    );
     let traj = simulate(&c, &s.left, &s.right, Seconds(10.0), &mut |_| {}).expect("run");
     // Steady state (the STEP reaches its value at 0.01 s): the belts run at the command.
     for smp in traj.samples.iter().filter(|x| x.t.0 >= 0.1) {
@@ -468,16 +504,14 @@ fn speed_reading_holds_the_belts_at_the_commanded_speed_and_records_the_servo_fo
         );
     }
     // The recorded drive is the force the servo applies in the step starting at the
-    // sample time, to the bit: replay the run with `Simulator::step_speeds`.
+    // sample time, to the bit: replay the run with `Simulator::step`.
+    let p = program(&c, &s);
     let mut sim = Simulator::new(&c).expect("sim");
     let per_sample = 20;
     let mut moving = false;
     for (i, smp) in traj.samples.iter().enumerate() {
         for k in 0..per_sample {
-            let t = sim.time().0;
-            let applied = sim
-                .step_speeds(c.belt_speed(s.left.eval(t)), c.belt_speed(s.right.eval(t)))
-                .expect("step");
+            let applied = sim.step(p.command(sim.time())).expect("step");
             if k == 0 {
                 assert_eq!(applied, smp.drive, "sample {i} at {} s", smp.t.0);
             }
@@ -501,7 +535,7 @@ fn speed_servo_force_is_clipped_at_the_motor_capacity() {
         }
     }
     let last = traj.samples.last().expect("samples");
-    let want_r = c.belt_speed(80.0).0;
+    let want_r = DriveReading::SprocketSpeedDegps.to_si(80.0, dslv_types::Metres(0.15));
     let got_r = last.tracks.expect("telemetry").right.belt_speed.0;
     assert!(
         (last.drive.right.0 - LIMIT_N).abs() < 1e-9 && got_r < 0.9 * want_r,
@@ -518,9 +552,7 @@ fn speed_servo_force_is_clipped_at_the_motor_capacity() {
         );
     }
     let mut sim = Simulator::new(&c).expect("sim");
-    let e = sim
-        .step_speeds(MetresPerSecond(f64::NAN), MetresPerSecond(0.1))
-        .expect_err("nan speed");
+    let e = sim.step(speeds(f64::NAN, 0.1)).expect_err("nan speed");
     assert!(matches!(e, SimError::NonFiniteDrive { .. }), "{e}");
 }
 
@@ -528,12 +560,11 @@ fn speed_servo_force_is_clipped_at_the_motor_capacity() {
 fn speed_servo_energy_balances_within_one_percent() {
     let s = Scenario::named("constant").expect("constant");
     let c = s.config.clone();
+    let p = program(&c, &s);
     let mut sim = Simulator::new(&c).expect("sim");
     let e0 = sim.kinetic_energy();
     while sim.time().0 < 30.0 {
-        let t = sim.time().0;
-        sim.step_speeds(c.belt_speed(s.left.eval(t)), c.belt_speed(s.right.eval(t)))
-            .expect("step");
+        sim.step(p.command(sim.time())).expect("step");
     }
     let e = sim.energy();
     let ke = sim.kinetic_energy() - e0;
@@ -627,8 +658,7 @@ fn constant_scenario_loops_and_drifts_with_the_current() {
 fn servo_turn(config: &SimConfig, v_inner: f64, v_outer: f64) -> f64 {
     let mut sim = Simulator::new(config).expect("sim");
     while sim.time().0 < 40.0 {
-        sim.step_speeds(MetresPerSecond(v_inner), MetresPerSecond(v_outer))
-            .expect("step");
+        sim.step(speeds(v_inner, v_outer)).expect("step");
     }
     let s = sim.state();
     s.vx.0 / s.omega.0
@@ -675,10 +705,10 @@ fn speed_reading_skid_steer_radius_approaches_kinematics_from_above_as_the_soil_
 fn bad_drives_are_typed_errors_not_panics() {
     let mut sim = Simulator::new(&SimConfig::default()).expect("sim");
     let e = sim
-        .step(DriveForces {
+        .step(TrackCommand::Forces(DriveForces {
             left: Newtons(f64::NAN),
             right: Newtons(0.0),
-        })
+        }))
         .expect_err("nan");
     assert!(matches!(e, SimError::NonFiniteDrive { .. }), "{e}");
     let l = DriveExpr::parse("1/0").expect("parse");
