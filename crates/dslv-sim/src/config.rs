@@ -75,11 +75,13 @@ pub struct TrackParameters {
     /// Viscous part of the internal resistance of each track \[N per m/s of belt speed\].
     /// Default 10.
     pub internal_damping_n_per_mps: f64,
-    /// Factor on the lateral (sideways) component of the Janosi–Hanamoto shear, like
-    /// RecurDyn's track "lateral friction factor": 1 is isotropic Mohr–Coulomb shear, smaller
-    /// values model shoes that skid sideways more easily (grousers run across the track, the
-    /// belt bends sideways). Default 0.025, calibrated so that the seed's
-    /// constant drives give a helical path as in its Figure 10a (see docs/simulator.md).
+    /// Calibration factor on the lateral (sideways) component of the soil's shear force on
+    /// the shoes, like RecurDyn's track "lateral friction factor": 1 is the soil's own
+    /// isotropic Mohr–Coulomb strength; smaller values model shoes that skid sideways more
+    /// easily than the soil's strength allows, a calibration, not soil physics. Default
+    /// 0.025, calibrated with `soil.shear_model = "displacement"` so that the seed's
+    /// constant drives give a helical path as in its Figure 10a (see docs/simulator.md);
+    /// use 1 with `shear_model = "sliding_velocity"`.
     pub lateral_shear_factor: f64,
 }
 
@@ -98,6 +100,21 @@ impl Default for TrackParameters {
             lateral_shear_factor: 0.025,
         }
     }
+}
+
+/// How the soil's shear acts on a belt element in contact.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ShearModel {
+    /// Janosi–Hanamoto on the belt-carried shear-displacement vector j, directed against j,
+    /// with no unloading (the model the datasets were made with; the default until the
+    /// default physics are switched with regenerated datasets, docs/simulator.md).
+    #[default]
+    Displacement,
+    /// Against each contact point's sliding velocity (Wong's skid-steering theory, Chrono
+    /// SCM), magnitude from Janosi–Hanamoto on the element's accumulated slip path, with
+    /// Wong's unloading–reloading rule (`soil.shear_unloading_ratio`) when the slip reverses.
+    SlidingVelocity,
 }
 
 /// Soil parameters of the Bekker pressure–sinkage and Janosi–Hanamoto shear models, in SI.
@@ -121,8 +138,19 @@ pub struct SoilParameters {
     /// Shear deformation modulus K of Janosi–Hanamoto \[m\].
     pub shear_modulus_m: f64,
     /// RecurDyn's sinkage ratio r_s (unloading slope k_u = p_u/(z_u r_s)). Kept for the
-    /// record; the planar model has no unloading cycles, so it does not enter the forces.
+    /// record; the planar model has no normal unloading cycles, so it does not enter the
+    /// forces.
     pub sinkage_ratio: f64,
+    /// Ratio r_u of the shear unloading–reloading rule (Wong): when an element's slip
+    /// reverses, its shear stress falls (and on reloading rises again) linearly along the
+    /// slope k_u = (c + p tan φ)/(K r_u), 1/r_u times as stiff as the initial
+    /// Janosi–Hanamoto tangent, back to the loading curve where the unloading began: a
+    /// reversal of r_u·K (1.25 mm on the seed soil) unloads a saturated element fully.
+    /// Default 0.05, by analogy with RecurDyn's sinkage ratio for the
+    /// normal direction (the seed gives no shear value).
+    pub shear_unloading_ratio: f64,
+    /// How the shear acts on a belt element (see [`ShearModel`]). Default `displacement`.
+    pub shear_model: ShearModel,
     /// Relative standard deviation of the soil strength (c and tan φ) over the seafloor;
     /// 0 = homogeneous. Drawn on a grid of `variation_cell_m` cells from `--seed`.
     pub strength_variation: f64,
@@ -153,6 +181,8 @@ impl SoilParameters {
             friction_angle_deg: 29.0,
             shear_modulus_m: 0.025,
             sinkage_ratio: 0.05,
+            shear_unloading_ratio: 0.05,
+            shear_model: ShearModel::Displacement,
             strength_variation: 0.0,
             variation_cell_m: 0.5,
         }
@@ -176,6 +206,8 @@ impl SoilParameters {
             friction_angle_deg: 4.0,
             shear_modulus_m: 0.02,
             sinkage_ratio: 0.05,
+            shear_unloading_ratio: 0.05,
+            shear_model: ShearModel::Displacement,
             strength_variation: 0.0,
             variation_cell_m: 0.5,
         }
@@ -536,6 +568,12 @@ impl SimConfig {
         )?;
         positive("soil.shear_modulus_m", s.shear_modulus_m)?;
         non_negative("soil.sinkage_ratio", s.sinkage_ratio)?;
+        check(
+            "soil.shear_unloading_ratio",
+            s.shear_unloading_ratio,
+            s.shear_unloading_ratio > 0.0 && s.shear_unloading_ratio <= 1.0,
+            "a ratio in (0, 1]",
+        )?;
         check(
             "soil.strength_variation",
             s.strength_variation,

@@ -25,7 +25,7 @@ mod simulator;
 mod validation;
 
 pub use config::{
-    DriveParameters, IntegrationParameters, SimConfig, SoilParameters, TrackParameters,
+    DriveParameters, IntegrationParameters, ShearModel, SimConfig, SoilParameters, TrackParameters,
     VehicleParameters, WaterParameters,
 };
 pub use error::SimError;

@@ -23,7 +23,7 @@ use dslv_types::{
     TrackCommand, TrackPair, TrackTelemetry, VehicleState,
 };
 
-use crate::config::SimConfig;
+use crate::config::{ShearModel, SimConfig};
 use crate::error::SimError;
 
 /// Speed below which Coulomb-type resistances are smoothed to zero \[m/s\].
@@ -79,6 +79,41 @@ pub(crate) struct EnergyLedger {
     pub rig: f64,
 }
 
+/// The soil's shear state under one belt element: the stress it carries and the slip path
+/// it has accumulated while loading (zero when the element enters contact).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+struct Shear {
+    /// Shear stress of the soil on the element, body frame \[Pa\].
+    tau: [f64; 2],
+    /// Slip path accumulated while loading (the j of Janosi–Hanamoto) \[m\].
+    path: f64,
+}
+
+impl Shear {
+    /// `self` moved by the upwind advection weights: (1 − h)·self + h·(a + b), over (1 + h).
+    fn blend(self, h: f64, a: Shear, b: Shear) -> Shear {
+        let mix = |x: f64, y: f64, z: f64| (x * (1.0 - h) + h * (y + z)) / (1.0 + h);
+        Shear {
+            tau: [
+                mix(self.tau[0], a.tau[0], b.tau[0]),
+                mix(self.tau[1], a.tau[1], b.tau[1]),
+            ],
+            path: mix(self.path, a.path, b.path),
+        }
+    }
+
+    /// The stress vector rotated by `(sin, cos)` of an angle.
+    fn rotated(self, s: f64, c: f64) -> Shear {
+        Shear {
+            tau: [
+                c * self.tau[0] - s * self.tau[1],
+                s * self.tau[0] + c * self.tau[1],
+            ],
+            ..self
+        }
+    }
+}
+
 #[derive(Clone, Debug)]
 struct Track {
     /// Lateral position of the track centre line in the body frame \[m\].
@@ -86,10 +121,14 @@ struct Track {
     belt_speed: f64,
     sprocket_angle: f64,
     mode: BeltMode,
-    /// Shear displacement at each station, body frame \[m\].
+    /// Shear displacement at each station, body frame \[m\] (`ShearModel::Displacement`).
     j: Vec<[f64; 2]>,
     /// Scratch for the advection.
     j_prev: Vec<[f64; 2]>,
+    /// Shear state of the belt element over each station (`ShearModel::SlidingVelocity`).
+    shear: Vec<Shear>,
+    /// Scratch for the advection.
+    shear_prev: Vec<Shear>,
     /// Body-frame soil forces on the stations in the last step \[N\].
     force: Vec<[f64; 2]>,
     /// Sum of the longitudinal soil forces in the last step \[N\].
@@ -111,6 +150,8 @@ struct Derived {
     tan_phi: f64,
     cohesion: f64,
     shear_modulus: f64,
+    unloading_ratio: f64,
+    model: ShearModel,
     lateral_factor: f64,
     compaction_per_station: f64,
     belt_mass: f64,
@@ -224,6 +265,8 @@ impl Derived {
             tan_phi: s.friction_angle_deg.to_radians().tan(),
             cohesion: s.cohesion_pa,
             shear_modulus: s.shear_modulus_m,
+            unloading_ratio: s.shear_unloading_ratio,
+            model: s.shear_model,
             lateral_factor: t.lateral_shear_factor,
             compaction_per_station: compaction_track / n as f64,
             belt_mass: t.belt_mass_kg,
@@ -247,25 +290,34 @@ impl Derived {
         }
     }
 
-    /// Body-frame soil force \[N\] on station `k` of `track`: Janosi–Hanamoto shear from the
-    /// belt-carried j, plus compaction resistance against the station's ground motion.
+    /// Body-frame soil force \[N\] on station `k` of `track`: the shear (the lateral
+    /// component scaled by `tracks.lateral_shear_factor`) plus compaction resistance against
+    /// the station's ground motion. Under `ShearModel::SlidingVelocity` the shear is the
+    /// stress the station's belt element carries over its area; under
+    /// `ShearModel::Displacement` Janosi–Hanamoto on the belt-carried j, against j.
     fn soil_force(&self, track: &Track, k: usize, kin: &Kinematics) -> [f64; 2] {
-        let (c, s) = (kin.c, kin.s);
         let x = self.station_x[k];
-        let j = track.j[k];
-        let jm = (j[0] * j[0] + j[1] * j[1]).sqrt();
-        let mut f = [0.0, 0.0];
-        if jm > 0.0 {
-            let strength = if self.variation > 0.0 {
-                let w = to_world(c, s, [x, track.y]);
-                self.strength_factor(kin.pos[0] + w[0], kin.pos[1] + w[1])
-            } else {
-                1.0
-            };
-            let tau_max = strength * (self.cohesion + self.pressure * self.tan_phi);
-            let mag = tau_max * self.station_area * (1.0 - (-jm / self.shear_modulus).exp());
-            f = [-mag * j[0] / jm, -self.lateral_factor * mag * j[1] / jm];
-        }
+        let mut f = match self.model {
+            ShearModel::SlidingVelocity => {
+                let tau = track.shear[k].tau;
+                [
+                    tau[0] * self.station_area,
+                    self.lateral_factor * tau[1] * self.station_area,
+                ]
+            }
+            ShearModel::Displacement => {
+                let j = track.j[k];
+                let jm = (j[0] * j[0] + j[1] * j[1]).sqrt();
+                if jm > 0.0 {
+                    let tau_max = self.strength(x, track.y, kin.pos, kin.s, kin.c);
+                    let mag =
+                        tau_max * self.station_area * (1.0 - (-jm / self.shear_modulus).exp());
+                    [-mag * j[0] / jm, -self.lateral_factor * mag * j[1] / jm]
+                } else {
+                    [0.0, 0.0]
+                }
+            }
+        };
         // Compaction resistance against the station's motion over the ground.
         let gx = kin.u - kin.omega_n * track.y;
         let gy = kin.v + kin.omega_n * x;
@@ -276,6 +328,54 @@ impl Derived {
             f[1] -= rc * gy / gm;
         }
         f
+    }
+
+    /// Mohr–Coulomb strength c + p tan φ \[Pa\] under the station at body-frame (x, y)
+    /// \[m\] with the hull at `pos`, heading (sin, cos) = (`s`, `c`): scaled by the strength
+    /// variation field at the station's ground point.
+    fn strength(&self, x: f64, y: f64, pos: [f64; 2], s: f64, c: f64) -> f64 {
+        let base = self.cohesion + self.pressure * self.tan_phi;
+        if self.variation > 0.0 {
+            let w = to_world(c, s, [x, y]);
+            self.strength_factor(pos[0] + w[0], pos[1] + w[1]) * base
+        } else {
+            base
+        }
+    }
+
+    /// One step of the soil's shear response to a slip displacement `delta` \[m\] (body
+    /// frame) of a belt element with strength `tau_max` \[Pa\]: Janosi–Hanamoto on the
+    /// accumulated slip path, τ = τ_max(1 − e^(−j/K)), directed against the sliding, with
+    /// Wong's unloading–reloading rule.
+    ///
+    /// Elastic predictor, plastic corrector: the trial stress τ − k_u·δ moves along the
+    /// unloading–reloading line of slope k_u = τ_max/(K r_u) (`soil.shear_unloading_ratio`
+    /// r_u). Inside the envelope τ_max(1 − e^(−j/K)) the soil unloads or reloads elastically
+    /// and j stays; beyond it the element is loading: the excess over the envelope, over
+    /// k_u, adds to j (under steady sliding exactly the slip distance, so j = i·x on a
+    /// straight run) and the stress returns to the envelope in the trial's direction, which
+    /// steady sliding turns against the sliding velocity.
+    fn shear_response(&self, state: Shear, delta: [f64; 2], tau_max: f64) -> Shear {
+        if tau_max <= 0.0 {
+            return Shear::default();
+        }
+        let k = self.shear_modulus;
+        let k_u = tau_max / (k * self.unloading_ratio);
+        let trial = [state.tau[0] - k_u * delta[0], state.tau[1] - k_u * delta[1]];
+        let mag = trial[0].hypot(trial[1]);
+        let envelope = tau_max * (1.0 - (-state.path / k).exp());
+        if mag <= envelope {
+            return Shear {
+                tau: trial,
+                path: state.path,
+            };
+        }
+        let path = state.path + (mag - envelope) / k_u;
+        let scale = tau_max * (1.0 - (-path / k).exp()) / mag;
+        Shear {
+            tau: [trial[0] * scale, trial[1] * scale],
+            path,
+        }
     }
 
     /// The speed servo's sprocket force \[N\]: the force that takes the belt from `v_old` to
@@ -379,6 +479,8 @@ impl Simulator {
             mode: BeltMode::Driven,
             j: vec![[0.0; 2]; d.n],
             j_prev: vec![[0.0; 2]; d.n],
+            shear: vec![Shear::default(); d.n],
+            shear_prev: vec![Shear::default(); d.n],
             force: vec![[0.0; 2]; d.n],
             traction: 0.0,
             drive: 0.0,
@@ -670,47 +772,88 @@ impl Simulator {
         self.prev_vel = vel;
         self.prev_omega = omega;
 
-        // Shear displacements advance with the new (half-step) velocities, in the body frame
-        // at mid-step heading.
+        // The soil's shear state advances with the new (half-step) velocities: first carried
+        // with the belts, then loaded by each element's slip over the step.
         let (s2, c2) = (angle + 0.5 * dtheta).sin_cos();
         let u_new = c2 * vel_new[0] + s2 * vel_new[1];
         let v_new = -s2 * vel_new[0] + c2 * vel_new[1];
+        // The stresses are fixed in the ground: in the body frame they turn back by dθ.
+        let (sr, cr) = (-dtheta).sin_cos();
+        let pos_new = self.hull_kinematics().0;
+        let (sn, cn) = new_angle.sin_cos();
         let d = &self.d;
-        for track in &mut self.tracks {
-            let vt = track.belt_speed;
-            // Advection with the belt, dj/dt = slip − V ∂j/∂x, with the upwind
-            // difference in space and the trapezoidal rule in time (second order in dt),
-            // solved station by station from the entry edge, which lies half a spacing
-            // ahead of the first station and carries j = 0.
-            std::mem::swap(&mut track.j, &mut track.j_prev);
-            let slip_x = u_new - omega_new * track.y - vt;
-            let a = vt.abs() * dt / d.spacing;
-            let forward = vt >= 0.0;
-            let mut up_old = [0.0, 0.0];
-            let mut up_new = [0.0, 0.0];
-            for i in 0..n {
-                let k = if forward { i } else { n - 1 - i };
-                let ak = if i == 0 { 2.0 * a } else { a };
-                let here = track.j_prev[k];
-                let slip_y = v_new + omega_new * d.station_x[k];
-                let src = [slip_x, slip_y];
-                let mut j = [0.0; 2];
-                for c in 0..2 {
-                    j[c] = (here[c] * (1.0 - 0.5 * ak)
-                        + 0.5 * ak * (up_old[c] + up_new[c])
-                        + src[c] * dt)
-                        / (1.0 + 0.5 * ak);
+        if d.model == ShearModel::Displacement {
+            for track in &mut self.tracks {
+                let vt = track.belt_speed;
+                // Advection with the belt, dj/dt = slip − V ∂j/∂x, with the upwind
+                // difference in space and the trapezoidal rule in time (second order in dt),
+                // solved station by station from the entry edge, which lies half a spacing
+                // ahead of the first station and carries j = 0.
+                std::mem::swap(&mut track.j, &mut track.j_prev);
+                let slip_x = u_new - omega_new * track.y - vt;
+                let a = vt.abs() * dt / d.spacing;
+                let forward = vt >= 0.0;
+                let mut up_old = [0.0, 0.0];
+                let mut up_new = [0.0, 0.0];
+                for i in 0..n {
+                    let k = if forward { i } else { n - 1 - i };
+                    let ak = if i == 0 { 2.0 * a } else { a };
+                    let here = track.j_prev[k];
+                    let slip_y = v_new + omega_new * d.station_x[k];
+                    let src = [slip_x, slip_y];
+                    let mut j = [0.0; 2];
+                    for c in 0..2 {
+                        j[c] = (here[c] * (1.0 - 0.5 * ak)
+                            + 0.5 * ak * (up_old[c] + up_new[c])
+                            + src[c] * dt)
+                            / (1.0 + 0.5 * ak);
+                    }
+                    track.j[k] = j;
+                    up_old = here;
+                    up_new = j;
                 }
-                track.j[k] = j;
-                up_old = here;
-                up_new = j;
+                let ground = u_new - omega_new * track.y;
+                track.slip = if vt.abs() > 1e-9 {
+                    1.0 - ground / vt
+                } else {
+                    0.0
+                };
             }
-            let ground = u_new - omega_new * track.y;
-            track.slip = if vt.abs() > 1e-9 {
-                1.0 - ground / vt
-            } else {
-                0.0
-            };
+        } else {
+            for (ti, track) in self.tracks.iter_mut().enumerate() {
+                let vt = belt_mid[ti];
+                // Advection with the belt, ∂q/∂t + V ∂q/∂x = 0, with the upwind difference in
+                // space and the trapezoidal rule in time, solved station by station from the
+                // entry edge, which lies half a spacing ahead of the first station and brings
+                // elements with no shear history.
+                std::mem::swap(&mut track.shear, &mut track.shear_prev);
+                let a = vt.abs() * dt / d.spacing;
+                let forward = vt >= 0.0;
+                let mut up_old = Shear::default();
+                let mut up_new = Shear::default();
+                for i in 0..n {
+                    let k = if forward { i } else { n - 1 - i };
+                    let ak = if i == 0 { 2.0 * a } else { a };
+                    let here = track.shear_prev[k].rotated(sr, cr);
+                    let carried = here.blend(0.5 * ak, up_old, up_new);
+                    up_old = here;
+                    up_new = carried;
+                    // The element's slip over the ground, (u − Ωy − V, v + Ωx)·dt.
+                    let x = d.station_x[k];
+                    let delta = [
+                        (u_new - omega_new * track.y - vt) * dt,
+                        (v_new + omega_new * x) * dt,
+                    ];
+                    let tau_max = d.strength(x, track.y, pos_new, sn, cn);
+                    track.shear[k] = d.shear_response(carried, delta, tau_max);
+                }
+                let ground = u_new - omega_new * track.y;
+                track.slip = if vt.abs() > 1e-9 {
+                    1.0 - ground / vt
+                } else {
+                    0.0
+                };
+            }
         }
 
         // Work over the step with mid-step velocities (exact for the leapfrog kinetic energy).

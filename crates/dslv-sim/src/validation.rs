@@ -762,3 +762,106 @@ mod props {
         }
     }
 }
+
+/// `config` with the shear against the sliding velocity (Wong's skid-steering theory) and
+/// unloading–reloading, and the soil's own isotropic lateral strength.
+fn wong(mut config: SimConfig) -> SimConfig {
+    config.soil.shear_model = ShearModel::SlidingVelocity;
+    config.tracks.lateral_shear_factor = 1.0;
+    config
+}
+
+/// Wong's turning resistance moment of a skid-steered vehicle with uniform pressure,
+/// M_r = μ_t W l/4, with the lateral resistance μ_t W of isotropic Mohr–Coulomb shear,
+/// c A + W tan φ (J. Y. Wong, Theory of Ground Vehicles, ch. 7): 1168 N·m for the defaults.
+fn wong_turning_moment(c: &SimConfig) -> f64 {
+    let t = &c.tracks;
+    let area = 2.0 * t.shoe_width_m * t.contact_length_m;
+    let w = c.vehicle.submerged_weight_n;
+    let lateral = area * c.soil.cohesion_pa + w * c.soil.friction_angle_deg.to_radians().tan();
+    lateral * t.contact_length_m / 4.0
+}
+
+/// Means over `from..to` \[s\] of a pivot or parked run: (left force, right force, ω).
+fn held_means(c: &SimConfig, command: TrackCommand, from: f64, to: f64) -> [f64; 3] {
+    let mut sim = Simulator::new(c).expect("sim");
+    let (mut sum, mut n) = ([0.0; 3], 0.0);
+    while sim.time().0 < to {
+        let f = sim.step(command).expect("step");
+        if sim.time().0 > from {
+            sum[0] += f.left.0;
+            sum[1] += f.right.0;
+            sum[2] += sim.state().omega.0;
+            n += 1.0;
+        }
+    }
+    sum.map(|x| x / n)
+}
+
+/// Issue 14, validation 1: a pivot turn (sprockets at ∓50 deg/s, no current) on the seed
+/// soil. With the shear against each contact point's sliding velocity the soil resists with
+/// the moment of Wong's theory; the track-force moment (F_right − F_left)·B/2 minus the yaw
+/// drag is that moment in steady rotation.
+#[test]
+fn pivot_turn_resists_with_wongs_turning_moment() {
+    /// Issue 14's tolerance on M_r.
+    const PIVOT_REL_TOL: f64 = 0.25;
+    let c = wong(quiet());
+    let m_r = wong_turning_moment(&c);
+    assert!(rel_err(m_r, 1168.0) < 1e-3, "{m_r}");
+    let v = 50f64.to_radians() * c.tracks.sprocket_radius_m;
+    let [fl, fr, omega] = held_means(&c, speeds(-v, v), 20.0, 30.0);
+    let yaw_drag = c.water.yaw_drag_nms2 * omega.abs() * omega;
+    let moment = (fr - fl) * 0.5 * c.tracks.centre_distance_m - yaw_drag;
+    eprintln!("pivot: soil moment {moment} N·m, forces {fl} / {fr} N, ω {omega} rad/s, Wong {m_r}");
+    assert!(omega > 0.0, "turns left: ω {omega}");
+    assert!(
+        rel_err(moment, m_r) < PIVOT_REL_TOL,
+        "soil moment {moment} N·m (forces {fl} / {fr} N, ω {omega} rad/s) vs Wong {m_r}"
+    );
+}
+
+/// Standard deviation of the distance from the mean position over `from..to` \[s\], and of
+/// vx, of a trajectory.
+fn sway(traj: &Trajectory, from: f64, to: f64) -> (f64, f64) {
+    let seg: Vec<_> = traj
+        .samples
+        .iter()
+        .filter(|x| x.t.0 >= from && x.t.0 <= to)
+        .map(|x| x.state)
+        .collect();
+    let n = seg.len() as f64;
+    let mean = |f: &dyn Fn(&dslv_types::VehicleState) -> f64| seg.iter().map(f).sum::<f64>() / n;
+    let (mx, my, mv) = (mean(&|s| s.x.0), mean(&|s| s.y.0), mean(&|s| s.vx.0));
+    let var = |f: &dyn Fn(&dslv_types::VehicleState) -> f64| mean(&|s| f(s).powi(2));
+    let pos = var(&|s| (s.x.0 - mx).hypot(s.y.0 - my)).sqrt();
+    let vx = var(&|s| s.vx.0 - mv).sqrt();
+    (pos, vx)
+}
+
+/// Issue 14, validation 3: with Wong's unloading–reloading rule the soil dissipates when
+/// the slip reverses, so a parked vehicle (sprockets held at 0 deg/s) under the 25 N current
+/// settles, and the start-up rocking of the `constant` scenario has decayed by 8 s.
+#[test]
+fn parked_vehicle_settles_under_the_current_and_the_start_up_rocking_decays() {
+    /// Largest position standard deviation of the parked vehicle over 30–60 s \[m\].
+    const PARKED_STD_MAX_M: f64 = 1e-3;
+    /// Largest vx standard deviation of `constant` over 8–15 s \[m/s\].
+    const START_UP_STD_MAX_MPS: f64 = 0.01;
+    let s = Scenario::named("constant").expect("constant");
+    let c = wong(s.config.clone());
+    let parked = run(&c, "0", "0", 60.0);
+    let (pos, _) = sway(&parked, 30.0, 60.0);
+    assert!(pos < PARKED_STD_MAX_M, "parked: position std {pos} m");
+    let traj = simulate(&c, &s.left, &s.right, Seconds(15.0), &mut |_| {}).expect("run");
+    let (_, vx) = sway(&traj, 8.0, 15.0);
+    let (_, vx_old) = sway(
+        &simulate(&s.config, &s.left, &s.right, Seconds(15.0), &mut |_| {}).expect("run"),
+        8.0,
+        15.0,
+    );
+    eprintln!(
+        "parked: position std {pos} m; start-up vx std {vx} m/s (displacement model {vx_old})"
+    );
+    assert!(vx < START_UP_STD_MAX_MPS, "start-up: vx std {vx} m/s");
+}
