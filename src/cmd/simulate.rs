@@ -6,7 +6,7 @@ use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
 use dslv_sim::{SimConfig, SimError, simulate_each, trajectory_meta};
-use dslv_types::{DriveExpr, DriveProgram, Metres, Sample, Seconds, Trajectory, TrajectoryWriter};
+use dslv_types::{DriveExpr, Sample, Seconds, Trajectory, TrajectoryWriter};
 use indicatif::{ProgressBar, ProgressStyle};
 
 use crate::cli::files::{self, FilePlan};
@@ -309,12 +309,7 @@ fn check_finite(
     right: &DriveExpr,
     duration: f64,
 ) -> Result<()> {
-    let program = DriveProgram {
-        left: left.clone(),
-        right: right.clone(),
-        reading: drive_reading(config.drive.unit),
-        sprocket_radius: Metres(config.tracks.sprocket_radius_m),
-    };
+    let program = config.program(left.clone(), right.clone());
     if let Some(bad) =
         program.first_non_finite(Seconds(duration), Seconds(config.integration.dt_s()))
     {
@@ -330,14 +325,3 @@ fn check_finite(
     Ok(())
 }
 
-// lead: merge with sim (dslv-sim's drive.unit becomes a DriveReading).
-fn drive_reading(u: dslv_sim::DriveUnit) -> dslv_types::DriveReading {
-    use dslv_sim::DriveUnit as U;
-    use dslv_types::DriveReading as R;
-    match u {
-        U::SprocketForceN => R::SprocketForceN,
-        U::SprocketTorqueNm => R::SprocketTorqueNm,
-        U::SprocketTorqueNmm => R::SprocketTorqueNmm,
-        U::SprocketSpeedDegps => R::SprocketSpeedDegps,
-    }
-}
