@@ -7,12 +7,13 @@ use std::process::ExitCode;
 use std::time::Duration;
 
 use anyhow::{Context, Result, bail};
+use clap::builder::{PossibleValue, PossibleValuesParser, TypedValueParser};
 use dslv_can::{
-    BeltSpeeds, BusSpec, CommandMode, DriveOptions, DriveProfile, DriveReport, ExprProfile,
-    ExprReading, GatewayConfig, LoopbackHub, Phase, Setpoint, SocketCanBus, StopReason,
+    BusSpec, DriveOptions, DriveProfile, DriveReport, GatewayConfig, LoopbackHub, Phase,
+    SocketCanBus, StopReason,
 };
-use dslv_sim::{Scenario, SimConfig};
-use dslv_types::{DriveExpr, Seconds};
+use dslv_sim::{DriveUnit, Scenario};
+use dslv_types::{CommandMode, DriveExpr, DriveProgram, DriveReading, Metres, Seconds};
 use indicatif::{ProgressBar, ProgressStyle};
 
 use crate::cmd::emulate;
@@ -51,8 +52,8 @@ pub struct Args {
     /// in N (cyclic synchronous or profile torque). With --scenario the scenario's own
     /// reading (its simulator drive.unit) decides. A --config file that sets the other
     /// drive.command is an error.
-    #[arg(long, value_enum, default_value_t = ExprUnit::Speed, conflicts_with = "scenario")]
-    pub unit: ExprUnit,
+    #[arg(long, default_value = "speed", value_parser = unit_parser(), conflicts_with = "scenario")]
+    pub unit: DriveReading,
     /// Seconds to drive once the drives are enabled (default: the scenario's duration;
     /// with --left/--right: until Ctrl-C).
     #[arg(long)]
@@ -72,13 +73,19 @@ pub struct Args {
     pub sim_config: Option<PathBuf>,
 }
 
-/// How custom `--left/--right` expressions are read.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
-pub enum ExprUnit {
-    /// Track force in N: torque mode.
-    Force,
-    /// Sprocket speed in deg/s: velocity mode.
-    Speed,
+/// `--unit force|speed`: how custom `--left/--right` expressions are read.
+fn unit_parser() -> impl TypedValueParser<Value = DriveReading> {
+    PossibleValuesParser::new([
+        PossibleValue::new("force").help("Track force in N: torque mode"),
+        PossibleValue::new("speed").help("Sprocket speed in deg/s: velocity mode"),
+    ])
+    .map(|unit| {
+        if unit == "force" {
+            DriveReading::SprocketForceN
+        } else {
+            DriveReading::SprocketSpeedDegps
+        }
+    })
 }
 
 /// The exit code for a report.
@@ -115,32 +122,13 @@ fn print_report(report: &DriveReport, record: &std::path::Path) {
     );
 }
 
-/// A named scenario's drives read by the scenario's own `drive.unit`: belt speeds by its
-/// sprocket under the speed reading (velocity mode), track forces otherwise (torque mode).
-struct ScenarioProfile {
-    config: SimConfig,
-    left: DriveExpr,
-    right: DriveExpr,
-}
-
-impl DriveProfile for ScenarioProfile {
-    fn mode(&self) -> CommandMode {
-        if self.config.drive.unit.is_speed() {
-            CommandMode::Velocity
-        } else {
-            CommandMode::Torque
-        }
-    }
-
-    fn setpoint(&mut self, t: Seconds) -> Setpoint {
-        let (c, t) = (&self.config, t.0);
-        match c.drive_forces(&self.left, &self.right, t) {
-            Some(forces) => Setpoint::Forces(forces),
-            None => Setpoint::BeltSpeeds(BeltSpeeds {
-                left: c.belt_speed(self.left.eval(t)),
-                right: c.belt_speed(self.right.eval(t)),
-            }),
-        }
+// lead: merge with sim (dslv-sim's `drive.unit` becomes a `DriveReading`; then this goes).
+fn scenario_reading(unit: DriveUnit) -> DriveReading {
+    match unit {
+        DriveUnit::SprocketForceN => DriveReading::SprocketForceN,
+        DriveUnit::SprocketTorqueNm => DriveReading::SprocketTorqueNm,
+        DriveUnit::SprocketTorqueNmm => DriveReading::SprocketTorqueNmm,
+        DriveUnit::SprocketSpeedDegps => DriveReading::SprocketSpeedDegps,
     }
 }
 
@@ -161,10 +149,11 @@ pub fn run(args: Args) -> Result<ExitCode> {
     let (profile, name, default_duration, reading): (Box<dyn DriveProfile>, _, _, String) =
         match &scenario {
             Some(s) => {
-                let p = ScenarioProfile {
-                    config: s.config.clone(),
+                let p = DriveProgram {
                     left: s.left.clone(),
                     right: s.right.clone(),
+                    reading: scenario_reading(s.config.drive.unit),
+                    sprocket_radius: Metres(s.config.tracks.sprocket_radius_m),
                 };
                 let why = match p.mode() {
                     CommandMode::Velocity => format!(
@@ -183,20 +172,17 @@ pub fn run(args: Args) -> Result<ExitCode> {
                 };
                 let left = DriveExpr::parse(l).with_context(|| format!("--left {l:?}"))?;
                 let right = DriveExpr::parse(r).with_context(|| format!("--right {r:?}"))?;
-                let reading = match args.unit {
-                    ExprUnit::Force => ExprReading::TrackForceN,
-                    ExprUnit::Speed => ExprReading::SprocketSpeedDegps {
-                        sprocket_radius_m: cfg.drive.sprocket_radius_m,
-                    },
+                let why = match args.unit.mode() {
+                    CommandMode::Torque => "--unit force gives track forces",
+                    CommandMode::Velocity => {
+                        "--unit speed (the default) gives sprocket speeds (deg/s)"
+                    }
                 };
-                let why = match args.unit {
-                    ExprUnit::Force => "--unit force gives track forces",
-                    ExprUnit::Speed => "--unit speed (the default) gives sprocket speeds (deg/s)",
-                };
-                let p = ExprProfile {
+                let p = DriveProgram {
                     left,
                     right,
-                    reading,
+                    reading: args.unit,
+                    sprocket_radius: Metres(cfg.drive.sprocket_radius_m),
                 };
                 (Box::new(p), "custom".to_string(), None, why.to_string())
             }

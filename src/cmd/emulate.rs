@@ -6,11 +6,11 @@ use std::time::Duration;
 
 use anyhow::{Context, Result, bail};
 use dslv_can::{
-    BusSpec, CanError, FaultSpec, GatewayConfig, Plant, PlantCommand, PlantReading, SocketCanBus,
-    TrackMotion, VehicleEmulator,
+    BusSpec, CanError, FaultSpec, GatewayConfig, Plant, PlantReading, SocketCanBus, TrackMotion,
+    VehicleEmulator,
 };
 use dslv_sim::{Scenario, SimConfig, Simulator};
-use dslv_types::{DriveForces, RadiansPerSecond, Seconds};
+use dslv_types::{DriveForces, RadiansPerSecond, Seconds, TrackCommand};
 
 /// Arguments of `dslv emulate`.
 #[derive(Debug, clap::Args)]
@@ -66,17 +66,17 @@ impl SimPlant {
 }
 
 impl Plant for SimPlant {
-    fn step(&mut self, command: PlantCommand, dt: Seconds) -> Result<PlantReading, CanError> {
+    fn step(&mut self, command: TrackCommand, dt: Seconds) -> Result<PlantReading, CanError> {
         let steps = (dt.0 / self.sim.dt().0).round().max(1.0) as usize;
         let plant_err = |e: dslv_sim::SimError| CanError::Plant(e.to_string());
         let mut applied = DriveForces::default();
         for _ in 0..steps {
             applied = match command {
-                PlantCommand::Forces(f) => {
+                TrackCommand::Forces(f) => {
                     self.sim.step(f).map_err(plant_err)?;
                     f
                 }
-                PlantCommand::BeltSpeeds(v) => {
+                TrackCommand::BeltSpeeds(v) => {
                     self.sim.step_speeds(v.left, v.right).map_err(plant_err)?
                 }
             };

@@ -12,17 +12,17 @@ use std::time::Duration;
 use criterion::{Criterion, criterion_group, criterion_main};
 use dslv_can::{
     CanBus, CanError, DriveCommand, DriveStatus, Frame, Gateway, GatewayConfig, LoopbackHub,
-    Message, Phase, Plant, PlantCommand, PlantReading, TrackMotion, VehicleEmulator,
+    Message, Phase, Plant, PlantReading, TrackMotion, VehicleEmulator,
 };
-use dslv_types::{DriveForces, Newtons, Radians, RadiansPerSecond, Seconds};
+use dslv_types::{DriveForces, Newtons, Radians, RadiansPerSecond, Seconds, TrackCommand};
 
 struct Spin {
     angle: f64,
 }
 
 impl Plant for Spin {
-    fn step(&mut self, c: PlantCommand, dt: Seconds) -> Result<PlantReading, CanError> {
-        let PlantCommand::Forces(f) = c else {
+    fn step(&mut self, c: TrackCommand, dt: Seconds) -> Result<PlantReading, CanError> {
+        let TrackCommand::Forces(f) = c else {
             return Err(CanError::Plant("the bench drives torque".into()));
         };
         self.angle += f.left.0 * 1e-4 * dt.0;

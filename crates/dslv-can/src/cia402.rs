@@ -16,6 +16,13 @@ pub const CW_QUICK_STOP: u16 = 0x0002;
 /// Controlword bit 7: fault reset, acted on at its 0→1 edge.
 pub const CW_FAULT_RESET: u16 = 0x0080;
 
+/// 0x6060 modes of operation: profile torque.
+pub(crate) const MODE_PT: i8 = 4;
+/// 0x6060 modes of operation: cyclic synchronous velocity.
+pub(crate) const MODE_CSV: i8 = 9;
+/// 0x6060 modes of operation: cyclic synchronous torque.
+pub(crate) const MODE_CST: i8 = 10;
+
 /// The states of the CiA 402 power drive state machine.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub enum Cia402State {

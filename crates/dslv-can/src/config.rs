@@ -5,6 +5,8 @@ use std::time::Duration;
 
 use serde::{Deserialize, Serialize};
 
+use dslv_types::CommandMode;
+
 use crate::error::CanError;
 use crate::frame::NodeId;
 
@@ -24,46 +26,9 @@ impl TorqueMode {
     /// The value of object 0x6060.
     pub fn code(self) -> i8 {
         match self {
-            Self::CyclicSynchronous => 10,
-            Self::Profile => 4,
+            Self::CyclicSynchronous => crate::cia402::MODE_CST,
+            Self::Profile => crate::cia402::MODE_PT,
         }
-    }
-}
-
-/// What the gateway commands the drives: track force as motor torque, or belt speed as
-/// motor speed (`drive.command`).
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum CommandMode {
-    /// Torque: the profile gives track forces; mode 10 or 4 by `drive.torque_mode`,
-    /// RPDO1 = controlword + target torque 0x6071.
-    Torque,
-    /// Velocity: the profile gives belt speeds; cyclic synchronous velocity (mode 9),
-    /// RPDO1 = controlword + target velocity 0x60FF, held by the drives' own speed loop.
-    Velocity,
-}
-
-impl CommandMode {
-    /// `torque` or `velocity`, as in the config file.
-    pub fn name(self) -> &'static str {
-        match self {
-            Self::Torque => "torque",
-            Self::Velocity => "velocity",
-        }
-    }
-
-    /// What a profile of this mode gives: `track forces` or `belt speeds`.
-    pub fn quantity(self) -> &'static str {
-        match self {
-            Self::Torque => "track forces",
-            Self::Velocity => "belt speeds",
-        }
-    }
-}
-
-impl std::fmt::Display for CommandMode {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(self.name())
     }
 }
 

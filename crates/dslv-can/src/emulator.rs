@@ -5,15 +5,15 @@ use std::f64::consts::TAU;
 use std::time::Duration;
 
 use dslv_types::{
-    DriveForces, MetresPerSecond, Newtons, Radians, RadiansPerSecond, Seconds, VehicleState,
+    BeltSpeeds, DriveForces, MetresPerSecond, Newtons, Radians, RadiansPerSecond, Seconds,
+    TrackCommand, VehicleState,
 };
 
 use crate::canopen::{Emcy, Message, NavRaw, NmtCommand, NmtState, SdoReply, SdoRequest};
-use crate::cia402::Cia402State;
+use crate::cia402::{Cia402State, MODE_CSV};
 use crate::config::{GatewayConfig, SI_UNIT_RPM, velocity_unit_rpm};
 use crate::error::{CanError, SdoAbortCode};
 use crate::frame::{CAN_ERR_BUSOFF, Frame, NodeId};
-use crate::gateway::{BeltSpeeds, MODE_CSV};
 use crate::od::{Access, DataType, ObjectDictionary, SdoServer};
 
 /// How long a drive stays in "quick stop active" before it switches off (quick stop
@@ -51,20 +51,9 @@ pub struct PlantReading {
     /// The right sprocket.
     pub right: TrackMotion,
     /// The track drive forces applied in the step \[N\]: the commanded ones under
-    /// [`PlantCommand::Forces`], the speed servos' under [`PlantCommand::BeltSpeeds`]
+    /// [`TrackCommand::Forces`], the speed servos' under [`TrackCommand::BeltSpeeds`]
     /// (which the emulated drives report as torque actual 0x6077 in velocity mode).
     pub forces: DriveForces,
-}
-
-/// What the two drives make the tracks do in one plant step.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub enum PlantCommand {
-    /// Both drives in a torque mode (or idle, 0 N): these track forces.
-    Forces(DriveForces),
-    /// Both drives in velocity mode: the drives' speed loops hold these belt speeds (a
-    /// drive that is not enabled holds 0: the plant cannot mix a free belt with a held
-    /// one).
-    BeltSpeeds(BeltSpeeds),
 }
 
 /// The vehicle's motion as a function of what the two track drives do: forces (torque
@@ -75,7 +64,7 @@ pub enum PlantCommand {
 pub trait Plant: Send {
     /// Advance by `dt` under `command`; errors become [`CanError::Plant`]. The reading's
     /// `forces` are the forces applied.
-    fn step(&mut self, command: PlantCommand, dt: Seconds) -> Result<PlantReading, CanError>;
+    fn step(&mut self, command: TrackCommand, dt: Seconds) -> Result<PlantReading, CanError>;
 }
 
 /// Which track.
@@ -1235,7 +1224,7 @@ impl<P: Plant> VehicleEmulator<P> {
     /// from an idle drive), belt speeds when a drive runs its speed loop (an idle drive
     /// then holds its belt at 0). A drive in a torque mode with the other in velocity
     /// mode is an error: a vehicle model steps both tracks one way.
-    fn plant_command(&self) -> Result<PlantCommand, String> {
+    fn plant_command(&self) -> Result<TrackCommand, String> {
         let (li, ri) = (self.cfg.drive.invert_left, self.cfg.drive.invert_right);
         let (lv, rv) = (self.left.applied_velocity(), self.right.applied_velocity());
         let torque_mode = |d: &DriveEmulator| {
@@ -1254,12 +1243,12 @@ impl<P: Plant> VehicleEmulator<P> {
                     ));
                 }
             }
-            return Ok(PlantCommand::BeltSpeeds(BeltSpeeds {
+            return Ok(TrackCommand::BeltSpeeds(BeltSpeeds {
                 left: MetresPerSecond(self.belt_speed(lv.unwrap_or(0), li)),
                 right: MetresPerSecond(self.belt_speed(rv.unwrap_or(0), ri)),
             }));
         }
-        Ok(PlantCommand::Forces(DriveForces {
+        Ok(TrackCommand::Forces(DriveForces {
             left: Newtons(self.force(self.left.applied_torque(), li)),
             right: Newtons(self.force(self.right.applied_torque(), ri)),
         }))
@@ -1484,10 +1473,10 @@ mod tests {
     struct Ideal;
 
     impl Plant for Ideal {
-        fn step(&mut self, c: PlantCommand, _dt: Seconds) -> Result<PlantReading, CanError> {
+        fn step(&mut self, c: TrackCommand, _dt: Seconds) -> Result<PlantReading, CanError> {
             let forces = match c {
-                PlantCommand::Forces(f) => f,
-                PlantCommand::BeltSpeeds(_) => DriveForces {
+                TrackCommand::Forces(f) => f,
+                TrackCommand::BeltSpeeds(_) => DriveForces {
                     left: Newtons(100.0),
                     right: Newtons(-100.0),
                 },

@@ -116,9 +116,9 @@ pub enum CanError {
     )]
     ProfileMismatch {
         /// The profile's kind.
-        profile: crate::config::CommandMode,
+        profile: dslv_types::CommandMode,
         /// The configured command mode.
-        config: crate::config::CommandMode,
+        config: dslv_types::CommandMode,
     },
     /// A configuration file that cannot be read or parsed.
     #[error("config {path}: {reason}")]

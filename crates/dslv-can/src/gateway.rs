@@ -7,16 +7,17 @@ use std::fmt;
 use std::time::Duration;
 
 use dslv_types::{
-    DriveExpr, DriveForces, Metres, MetresPerSecond, Newtons, PoseSource, Radians,
-    RadiansPerSecond, Sample, Seconds, TrackPair, TrackTelemetry, VehicleState,
+    BeltSpeeds, CommandMode, DriveForces, DriveProgram, Metres, MetresPerSecond, Newtons,
+    PoseSource, Radians, RadiansPerSecond, Sample, Seconds, TrackCommand, TrackPair,
+    TrackTelemetry, VehicleState,
 };
 
 use crate::canopen::{
     DriveCommand, DriveMotion, DriveStatus, Emcy, Message, NavRaw, NmtCommand, NmtState,
     VelocityCommand,
 };
-use crate::cia402::{Cia402State, Goal, Sequencer, StatusWord};
-use crate::config::{CommandMode, GatewayConfig, TorqueMode, velocity_unit_rpm};
+use crate::cia402::{Cia402State, Goal, MODE_CSV, Sequencer, StatusWord};
+use crate::config::{GatewayConfig, TorqueMode, velocity_unit_rpm};
 use crate::error::{CanError, SdoAbortCode};
 use crate::frame::{Frame, NodeId};
 use crate::sdo::{SdoClient, SdoDone, SdoOp};
@@ -28,8 +29,6 @@ pub const MAX_FAULT_RESETS: u32 = 3;
 pub const BOOT_SETTLE: Duration = Duration::from_millis(20);
 /// Most times one drive's configuration restarts because it booted again.
 pub const MAX_CONFIG_RESTARTS: u32 = 3;
-/// 0x6060 value of cyclic synchronous velocity.
-pub const MODE_CSV: i8 = 9;
 /// CiA 402 device profile number in the low 16 bits of 0x1000.
 const PROFILE_402: u32 = 402;
 
@@ -42,47 +41,20 @@ fn clamp_finite(v: f64, max: f64) -> f64 {
     }
 }
 
-/// The two belt speeds a velocity-mode profile commands \[m/s\] (positive = forward).
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
-pub struct BeltSpeeds {
-    /// Left belt speed.
-    pub left: MetresPerSecond,
-    /// Right belt speed.
-    pub right: MetresPerSecond,
-}
-
-/// What a drive profile gives for one instant: track forces (torque mode) or belt speeds
-/// (velocity mode).
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub enum Setpoint {
-    /// Track drive forces \[N\], sent as target torques.
-    Forces(DriveForces),
-    /// Belt speeds \[m/s\], sent as target velocities.
-    BeltSpeeds(BeltSpeeds),
-}
-
-impl Setpoint {
-    /// The command mode this setpoint needs.
-    pub fn mode(&self) -> CommandMode {
-        match self {
-            Self::Forces(_) => CommandMode::Torque,
-            Self::BeltSpeeds(_) => CommandMode::Velocity,
-        }
-    }
-}
-
-/// The drives' setpoints as a function of time since the drives were enabled.
+/// The drives' commands as a function of time since the drives were enabled.
 ///
 /// A closure `t -> DriveForces` is a torque-mode profile; wrap a closure
-/// `t -> BeltSpeeds` in [`BeltSpeedProfile`] for velocity mode. The gateway refuses a
-/// profile whose [`DriveProfile::mode`] differs from a set `drive.command`
+/// `t -> BeltSpeeds` in [`BeltSpeedProfile`] for velocity mode; a
+/// [`DriveProgram`](dslv_types::DriveProgram) reads its expressions by its
+/// [`DriveReading`](dslv_types::DriveReading). The gateway refuses a profile whose
+/// [`DriveProfile::mode`] differs from a set `drive.command`
 /// ([`CanError::ProfileMismatch`]), and stops with an error if a profile returns a
-/// setpoint of the other kind during the run.
+/// command of the other kind during the run.
 pub trait DriveProfile: Send {
     /// What the profile gives: track forces (torque) or belt speeds (velocity).
     fn mode(&self) -> CommandMode;
-    /// The setpoint at `t`.
-    fn setpoint(&mut self, t: Seconds) -> Setpoint;
+    /// The command at `t`.
+    fn setpoint(&mut self, t: Seconds) -> TrackCommand;
 }
 
 impl<F: FnMut(Seconds) -> DriveForces + Send> DriveProfile for F {
@@ -90,8 +62,8 @@ impl<F: FnMut(Seconds) -> DriveForces + Send> DriveProfile for F {
         CommandMode::Torque
     }
 
-    fn setpoint(&mut self, t: Seconds) -> Setpoint {
-        Setpoint::Forces(self(t))
+    fn setpoint(&mut self, t: Seconds) -> TrackCommand {
+        TrackCommand::Forces(self(t))
     }
 }
 
@@ -103,57 +75,18 @@ impl<F: FnMut(Seconds) -> BeltSpeeds + Send> DriveProfile for BeltSpeedProfile<F
         CommandMode::Velocity
     }
 
-    fn setpoint(&mut self, t: Seconds) -> Setpoint {
-        Setpoint::BeltSpeeds((self.0)(t))
+    fn setpoint(&mut self, t: Seconds) -> TrackCommand {
+        TrackCommand::BeltSpeeds((self.0)(t))
     }
 }
 
-/// How an [`ExprProfile`] reads its expressions' values.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub enum ExprReading {
-    /// Track force \[N\] (torque mode).
-    TrackForceN,
-    /// Sprocket speed \[deg/s\] (velocity mode): belt speed = value in rad/s ×
-    /// `sprocket_radius_m`.
-    SprocketSpeedDegps {
-        /// The sprocket pitch radius the speed is turned into belt speed with \[m\].
-        sprocket_radius_m: f64,
-    },
-}
-
-/// Left and right drive expressions (RecurDyn syntax), read by [`ExprReading`].
-#[derive(Clone, Debug)]
-pub struct ExprProfile {
-    /// Left track.
-    pub left: DriveExpr,
-    /// Right track.
-    pub right: DriveExpr,
-    /// What the values mean.
-    pub reading: ExprReading,
-}
-
-impl DriveProfile for ExprProfile {
+impl DriveProfile for DriveProgram {
     fn mode(&self) -> CommandMode {
-        match self.reading {
-            ExprReading::TrackForceN => CommandMode::Torque,
-            ExprReading::SprocketSpeedDegps { .. } => CommandMode::Velocity,
-        }
+        DriveProgram::mode(self)
     }
 
-    fn setpoint(&mut self, t: Seconds) -> Setpoint {
-        let (l, r) = (self.left.eval(t.0), self.right.eval(t.0));
-        match self.reading {
-            ExprReading::TrackForceN => Setpoint::Forces(DriveForces {
-                left: Newtons(l),
-                right: Newtons(r),
-            }),
-            ExprReading::SprocketSpeedDegps { sprocket_radius_m } => {
-                Setpoint::BeltSpeeds(BeltSpeeds {
-                    left: MetresPerSecond(l.to_radians() * sprocket_radius_m),
-                    right: MetresPerSecond(r.to_radians() * sprocket_radius_m),
-                })
-            }
-        }
+    fn setpoint(&mut self, t: Seconds) -> TrackCommand {
+        self.command(t)
     }
 }
 
@@ -328,7 +261,7 @@ pub enum Phase {
     Configure,
     /// CiA 402 enable sequence.
     Enable,
-    /// Torque cycle.
+    /// The control cycle (torque or velocity).
     Run,
     /// Safe stop in progress.
     Stopping,
@@ -372,7 +305,7 @@ impl Command {
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 enum StopStep {
     /// Zero torque (torque mode) or zero velocity (velocity mode).
-    ZeroTorque,
+    ZeroTarget,
     QuickStop,
     Disable,
 }
@@ -574,7 +507,7 @@ impl Gateway {
             estimate: VehicleState::default(),
             last_estimate_t: None,
             stop_reason: None,
-            stop_step: StopStep::ZeroTorque,
+            stop_step: StopStep::ZeroTarget,
             stop_step_since: Duration::ZERO,
             bus_off_since: None,
             restart_requested: false,
@@ -684,7 +617,7 @@ impl Gateway {
         self.phase = Phase::Stopping;
         self.phase_since = now;
         self.stop_step = if enabled {
-            StopStep::ZeroTorque
+            StopStep::ZeroTarget
         } else {
             StopStep::Disable
         };
@@ -1365,8 +1298,8 @@ impl Gateway {
             return;
         }
         let (targets, clamped, applied) = match (self.mode, self.profile.setpoint(t)) {
-            (CommandMode::Torque, Setpoint::Forces(raw)) => self.torque_targets(raw),
-            (CommandMode::Velocity, Setpoint::BeltSpeeds(raw)) => self.velocity_targets(raw),
+            (CommandMode::Torque, TrackCommand::Forces(raw)) => self.torque_targets(raw),
+            (CommandMode::Velocity, TrackCommand::BeltSpeeds(raw)) => self.velocity_targets(raw),
             (mode, sp) => {
                 let e = CanError::ProfileMismatch {
                     profile: sp.mode(),
@@ -1546,7 +1479,7 @@ impl Gateway {
     fn stop_cycle(&mut self, now: Duration) {
         let step_timeout = Duration::from_millis(u64::from(self.cfg.timing.stop_step_timeout_ms));
         match self.stop_step {
-            StopStep::ZeroTorque => {
+            StopStep::ZeroTarget => {
                 let what = match self.mode {
                     CommandMode::Torque => "zero torque",
                     CommandMode::Velocity => "zero velocity",

@@ -4,8 +4,9 @@
 //!
 //! The gateway commands the drives' torque (cyclic synchronous or profile torque, from
 //! track forces) or their velocity (cyclic synchronous velocity, from belt speeds), as the
-//! [`DriveProfile`] and `drive.command` ([`CommandMode`]) say; the emulated drives follow
-//! either through a [`Plant`] stepped by [`PlantCommand`].
+//! [`DriveProfile`] and `drive.command` ([`CommandMode`](dslv_types::CommandMode)) say;
+//! the emulated drives follow either through a [`Plant`] stepped by a
+//! [`TrackCommand`](dslv_types::TrackCommand).
 //!
 //! The protocol parts ([`Gateway`], [`VehicleEmulator`], [`SdoClient`]) are sans-I/O:
 //! frames and the current time go in, frames come out, so tests drive time explicitly.
@@ -48,19 +49,18 @@ pub use canopen::{
 };
 pub use cia402::{Cia402State, Goal, Sequencer, StatusWord};
 pub use config::{
-    BusConfig, CommandMode, ConnectionLossAction, DEFAULT_MAX_BELT_SPEED_MPS, DriveConfig,
-    EmulatorConfig, GatewayConfig, NodesConfig, SI_UNIT_RPM, TimingConfig, TorqueMode,
-    VehicleConfig, velocity_unit_rpm,
+    BusConfig, ConnectionLossAction, DEFAULT_MAX_BELT_SPEED_MPS, DriveConfig, EmulatorConfig,
+    GatewayConfig, NodesConfig, SI_UNIT_RPM, TimingConfig, TorqueMode, VehicleConfig,
+    velocity_unit_rpm,
 };
 pub use emulator::{
-    DriveEmulator, FaultKind, FaultSpec, Plant, PlantCommand, PlantReading, Side, TrackMotion,
-    VehicleEmulator,
+    DriveEmulator, FaultKind, FaultSpec, Plant, PlantReading, Side, TrackMotion, VehicleEmulator,
 };
 pub use error::{CanError, SdoAbortCode};
 pub use frame::{Frame, FrameKind, LogRecord, NodeId};
 pub use gateway::{
-    BeltSpeedProfile, BeltSpeeds, DriveProfile, DriveReport, ExprProfile, ExprReading, Gateway,
-    GatewayIo, MODE_CSV, Phase, Setpoint, StopReason, configuration_script,
+    BeltSpeedProfile, DriveProfile, DriveReport, Gateway, GatewayIo, Phase, StopReason,
+    configuration_script,
 };
 pub use runner::{
     DriveOptions, DriveProgress, EmulatorReport, TrafficLog, run_drive, run_emulator,

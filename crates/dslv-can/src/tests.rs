@@ -1,26 +1,22 @@
 //! Gateway against the emulated vehicle on the loopback bus, with explicit time: the
-//! enable sequence, the torque cycle and every safety path.
+//! enable sequence, the torque and velocity cycles and every safety path.
 
 use std::f64::consts::TAU;
 use std::time::Duration;
 
 use dslv_types::{
-    DriveForces, Metres, MetresPerSecond, Newtons, PoseSource, Radians, RadiansPerSecond, Seconds,
-    VehicleState,
+    BeltSpeeds, CommandMode, DriveForces, Metres, MetresPerSecond, Newtons, PoseSource, Radians,
+    RadiansPerSecond, Seconds, TrackCommand, VehicleState,
 };
 
 use crate::bus::{CanBus, LoopbackBus, LoopbackHub};
 use crate::canopen::Message;
 use crate::cia402::Cia402State;
-use crate::config::{CommandMode, GatewayConfig, TorqueMode};
-use crate::emulator::{
-    FaultSpec, Plant, PlantCommand, PlantReading, Side, TrackMotion, VehicleEmulator,
-};
+use crate::config::{GatewayConfig, TorqueMode};
+use crate::emulator::{FaultSpec, Plant, PlantReading, Side, TrackMotion, VehicleEmulator};
 use crate::error::CanError;
 use crate::frame::Frame;
-use crate::gateway::{
-    BeltSpeedProfile, BeltSpeeds, DriveProfile, DriveReport, Gateway, Phase, Setpoint, StopReason,
-};
+use crate::gateway::{BeltSpeedProfile, DriveProfile, DriveReport, Gateway, Phase, StopReason};
 
 /// Simulated time step of the rig.
 const STEP: Duration = Duration::from_micros(500);
@@ -55,11 +51,11 @@ const B: f64 = 400.0;
 const SERVO_MAX_N: f64 = 1500.0;
 
 impl Plant for FirstOrderPlant {
-    fn step(&mut self, command: PlantCommand, dt: Seconds) -> Result<PlantReading, CanError> {
+    fn step(&mut self, command: TrackCommand, dt: Seconds) -> Result<PlantReading, CanError> {
         let f = match command {
-            PlantCommand::Forces(forces) => [forces.left.0, forces.right.0],
+            TrackCommand::Forces(forces) => [forces.left.0, forces.right.0],
             // A speed servo: the force that reaches the target speed in this step, limited.
-            PlantCommand::BeltSpeeds(v) => [(0, v.left.0), (1, v.right.0)].map(|(i, v)| {
+            TrackCommand::BeltSpeeds(v) => [(0, v.left.0), (1, v.right.0)].map(|(i, v)| {
                 let target = v / self.radius;
                 let need = (J * (target - self.omega[i]) / dt.0 + B * self.omega[i]) / self.radius;
                 need.clamp(-SERVO_MAX_N, SERVO_MAX_N)
@@ -1240,11 +1236,11 @@ impl DriveProfile for Turncoat {
         CommandMode::Velocity
     }
 
-    fn setpoint(&mut self, t: Seconds) -> Setpoint {
+    fn setpoint(&mut self, t: Seconds) -> TrackCommand {
         if t.0 < 0.2 {
-            Setpoint::BeltSpeeds(BeltSpeeds::default())
+            TrackCommand::BeltSpeeds(BeltSpeeds::default())
         } else {
-            Setpoint::Forces(DriveForces::default())
+            TrackCommand::Forces(DriveForces::default())
         }
     }
 }
