@@ -8,7 +8,7 @@ use serde::{Deserialize, Serialize};
 use dslv_types::CommandMode;
 
 use crate::error::CanError;
-use crate::frame::NodeId;
+use crate::protocol::frame::NodeId;
 
 /// Which CiA 402 torque mode the drives run in.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -26,8 +26,8 @@ impl TorqueMode {
     /// The value of object 0x6060.
     pub fn code(self) -> i8 {
         match self {
-            Self::CyclicSynchronous => crate::cia402::MODE_CST,
-            Self::Profile => crate::cia402::MODE_PT,
+            Self::CyclicSynchronous => crate::protocol::cia402::MODE_CST,
+            Self::Profile => crate::protocol::cia402::MODE_PT,
         }
     }
 }

@@ -2,7 +2,7 @@
 
 use std::time::Duration;
 
-use crate::frame::NodeId;
+use crate::protocol::frame::NodeId;
 
 /// Everything that can go wrong in `dslv-can`.
 #[derive(Debug, thiserror::Error)]

@@ -27,43 +27,37 @@
 //! # Ok::<(), dslv_can::CanError>(())
 //! ```
 
-mod bus;
-mod canopen;
-mod cia402;
 mod config;
-mod emulator;
+mod device;
 mod error;
-mod frame;
-mod gateway;
-mod od;
-mod runner;
-mod sdo;
-mod socketcan_bus;
+mod master;
+mod protocol;
 #[cfg(test)]
 mod tests;
+mod transport;
 
-pub use bus::{BusSpec, BusStats, CanBus, Filter, LoopbackBus, LoopbackHub};
-pub use canopen::{
-    DriveCommand, DriveMotion, DriveStatus, Emcy, Message, NavRaw, NmtCommand, NmtState, SdoReply,
-    SdoRequest, VelocityCommand,
-};
-pub use cia402::{Cia402State, Goal, Sequencer, StatusWord};
 pub use config::{
     BusConfig, ConnectionLossAction, DEFAULT_MAX_BELT_SPEED_MPS, DriveConfig, EmulatorConfig,
     GatewayConfig, NodesConfig, SI_UNIT_RPM, TimingConfig, TorqueMode, VehicleConfig,
     velocity_unit_rpm,
 };
-pub use emulator::{
+pub use device::emulator::{
     DriveEmulator, FaultKind, FaultSpec, Plant, PlantReading, Side, TrackMotion, VehicleEmulator,
 };
+pub use device::run::{EmulatorReport, run_emulator};
 pub use error::{CanError, SdoAbortCode};
-pub use frame::{Frame, FrameKind, LogRecord, NodeId};
-pub use gateway::{
+pub use master::gateway::{
     BeltSpeedProfile, DriveProfile, DriveReport, Gateway, GatewayIo, Phase, StopReason,
     configuration_script,
 };
-pub use runner::{
-    DriveOptions, DriveProgress, EmulatorReport, TrafficLog, run_drive, run_emulator,
+pub use master::run::{DriveOptions, DriveProgress, TrafficLog, run_drive};
+pub use protocol::canopen::{
+    DriveCommand, DriveMotion, DriveStatus, Emcy, Message, NavRaw, NmtCommand, NmtState, SdoReply,
+    SdoRequest, VelocityCommand,
 };
-pub use sdo::{SdoClient, SdoDone, SdoOp, SdoStep};
-pub use socketcan_bus::{Backoff, SocketCanBus};
+pub use protocol::cia402::{Cia402State, Goal, Sequencer, StatusWord};
+pub use protocol::frame::{Frame, FrameKind, LogRecord, NodeId};
+pub use protocol::sdo::{SdoClient, SdoDone, SdoOp, SdoStep};
+pub use transport::bus::{BusSpec, BusStats, CanBus, Filter, LoopbackBus, LoopbackHub};
+#[cfg(feature = "socketcan")]
+pub use transport::socketcan::{Backoff, SocketCanBus};

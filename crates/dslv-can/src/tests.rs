@@ -9,14 +9,16 @@ use dslv_types::{
     RadiansPerSecond, Seconds, TrackCommand, VehicleState,
 };
 
-use crate::bus::{CanBus, LoopbackBus, LoopbackHub};
-use crate::canopen::Message;
-use crate::cia402::Cia402State;
 use crate::config::{GatewayConfig, TorqueMode};
-use crate::emulator::{FaultSpec, Plant, PlantReading, Side, TrackMotion, VehicleEmulator};
+use crate::device::emulator::{FaultSpec, Plant, PlantReading, Side, TrackMotion, VehicleEmulator};
 use crate::error::CanError;
-use crate::frame::Frame;
-use crate::gateway::{BeltSpeedProfile, DriveProfile, DriveReport, Gateway, Phase, StopReason};
+use crate::master::gateway::{
+    BeltSpeedProfile, DriveProfile, DriveReport, Gateway, Phase, StopReason,
+};
+use crate::protocol::canopen::Message;
+use crate::protocol::cia402::Cia402State;
+use crate::protocol::frame::Frame;
+use crate::transport::bus::{CanBus, LoopbackBus, LoopbackHub};
 
 /// Simulated time step of the rig.
 const STEP: Duration = Duration::from_micros(500);
@@ -310,7 +312,7 @@ impl Rig {
             .iter()
             .filter_map(|f| match Message::decode(f) {
                 Ok(Message::Rpdo { n: 1, frame, .. }) => {
-                    crate::canopen::DriveCommand::decode(&frame)
+                    crate::protocol::canopen::DriveCommand::decode(&frame)
                         .ok()
                         .map(|c| c.target_torque)
                 }
@@ -324,7 +326,7 @@ impl Rig {
         self.sent_by_gateway
             .iter()
             .filter(|f| f.id() == 0x200 + node)
-            .filter_map(|f| crate::canopen::VelocityCommand::decode(f).ok())
+            .filter_map(|f| crate::protocol::canopen::VelocityCommand::decode(f).ok())
             .map(|c| c.target_velocity)
             .collect()
     }
@@ -485,7 +487,7 @@ fn ctrl_c_stops_with_zero_torque_quick_stop_disable_and_pre_operational() {
     rig.assert_safe_state(&report);
     assert_eq!(
         rig.emu.drive(Side::Left).nmt(),
-        crate::canopen::NmtState::PreOperational
+        crate::protocol::canopen::NmtState::PreOperational
     );
 }
 
@@ -763,7 +765,7 @@ fn a_boot_up_during_configuration_restarts_that_drives_configuration() {
     // The drive answers the request from before its boot-up late, after the boot-up (as
     // seen over vcan on a loaded host): that answer must not be taken for the new request.
     let stale = Frame::new(0x581, &[0x43, 0x00, 0x10, 0x00, 0x92, 0x01, 0x02, 0x00]).unwrap();
-    for k in 1..=crate::gateway::MAX_CONFIG_RESTARTS {
+    for k in 1..=crate::master::gateway::MAX_CONFIG_RESTARTS {
         let now = sent + t * k;
         gw.handle(now, &boot_up(1));
         assert_eq!(gw.phase(), Phase::Configure);
@@ -818,8 +820,8 @@ fn to_node1(frames: Vec<Frame>) -> Vec<String> {
 
 fn boot_up(n: u8) -> Frame {
     Message::Heartbeat {
-        node: crate::frame::NodeId::new(u32::from(n)).unwrap(),
-        state: crate::canopen::NmtState::BootUp,
+        node: crate::protocol::frame::NodeId::new(u32::from(n)).unwrap(),
+        state: crate::protocol::canopen::NmtState::BootUp,
     }
     .encode()
 }
@@ -835,7 +837,7 @@ fn configuring_gateway() -> (Gateway, Duration) {
     for n in [1, 2, 3] {
         gw.handle(t, &boot_up(n));
     }
-    gw.poll(t + crate::gateway::BOOT_SETTLE);
+    gw.poll(t + crate::master::gateway::BOOT_SETTLE);
     assert_eq!(gw.phase(), Phase::Configure);
     let first = gw.drain().frames;
     assert!(
@@ -844,11 +846,11 @@ fn configuring_gateway() -> (Gateway, Duration) {
             .any(|f| f.to_candump() == "601#4000100000000000"),
         "{first:?}"
     );
-    (gw, t + crate::gateway::BOOT_SETTLE)
+    (gw, t + crate::master::gateway::BOOT_SETTLE)
 }
 
 /// Wake-ups the real-time emulator loop may take per second of idle bus: one plant
-/// catch-up per [`crate::emulator::PLANT_MAX_LAG`] (10/s), plus a little slack.
+/// catch-up per [`crate::device::emulator::PLANT_MAX_LAG`] (10/s), plus a little slack.
 const IDLE_WAKEUPS_PER_S: u64 = 12;
 
 #[tokio::test(start_paused = true)]
@@ -858,7 +860,7 @@ async fn an_idle_emulator_sleeps_until_its_deadlines_instead_of_ticking() {
     let emu_bus = hub.endpoint();
     let mut watcher = hub.endpoint();
     let emu = VehicleEmulator::new(&c, FirstOrderPlant::new(&c), &[]).unwrap();
-    let report = crate::runner::run_emulator(
+    let report = crate::device::run::run_emulator(
         emu_bus,
         emu,
         Some(Duration::from_secs(10)),
@@ -889,16 +891,16 @@ async fn an_event_driven_emulator_keeps_the_heartbeat_period() {
     let emu_bus = hub.endpoint();
     let mut master = hub.endpoint();
     let emu = VehicleEmulator::new(&c, FirstOrderPlant::new(&c), &[]).unwrap();
-    let run = tokio::spawn(crate::runner::run_emulator(
+    let run = tokio::spawn(crate::device::run::run_emulator(
         emu_bus,
         emu,
         Some(Duration::from_secs(2)),
         std::future::pending(),
     ));
-    let node = crate::frame::NodeId::new(1).unwrap();
+    let node = crate::protocol::frame::NodeId::new(1).unwrap();
     let write = Message::SdoRequest(
         node,
-        crate::canopen::SdoRequest::Download {
+        crate::protocol::canopen::SdoRequest::Download {
             index: 0x1017,
             subindex: 0,
             data: (PERIOD_MS as u32).to_le_bytes(),
@@ -1315,7 +1317,7 @@ fn every_safety_stop_path_also_stops_velocity_mode_safely() {
                     .sent_by_gateway
                     .iter()
                     .filter(|f| f.id() == 0x200 + node)
-                    .filter_map(|f| crate::canopen::VelocityCommand::decode(f).ok())
+                    .filter_map(|f| crate::protocol::canopen::VelocityCommand::decode(f).ok())
                     .map(|c| (c.controlword, c.target_velocity))
                     .collect();
                 let Some(q) = cmds.iter().position(|&(cw, _)| cw == 0x0002) else {

@@ -2,8 +2,8 @@
 
 use std::collections::BTreeMap;
 
-use crate::canopen::{SdoReply, SdoRequest};
 use crate::error::SdoAbortCode;
+use crate::protocol::canopen::{SdoReply, SdoRequest};
 
 /// CANopen basic data types used by the emulated nodes.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]

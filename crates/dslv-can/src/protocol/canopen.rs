@@ -4,7 +4,7 @@
 //! anything that does not fit; none of them panics.
 
 use crate::error::{CanError, SdoAbortCode};
-use crate::frame::{Frame, FrameKind, NodeId};
+use crate::protocol::frame::{Frame, FrameKind, NodeId};
 
 /// COB-ID of NMT commands.
 pub const COB_NMT: u32 = 0x000;

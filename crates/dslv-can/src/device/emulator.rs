@@ -9,12 +9,12 @@ use dslv_types::{
     TrackCommand, VehicleState,
 };
 
-use crate::canopen::{Emcy, Message, NavRaw, NmtCommand, NmtState, SdoReply, SdoRequest};
-use crate::cia402::{Cia402State, MODE_CSV};
 use crate::config::{GatewayConfig, SI_UNIT_RPM, velocity_unit_rpm};
+use crate::device::od::{Access, DataType, ObjectDictionary, SdoServer};
 use crate::error::{CanError, SdoAbortCode};
-use crate::frame::{CAN_ERR_BUSOFF, Frame, NodeId};
-use crate::od::{Access, DataType, ObjectDictionary, SdoServer};
+use crate::protocol::canopen::{Emcy, Message, NavRaw, NmtCommand, NmtState, SdoReply, SdoRequest};
+use crate::protocol::cia402::{Cia402State, MODE_CSV};
+use crate::protocol::frame::{CAN_ERR_BUSOFF, Frame, NodeId};
 
 /// How long a drive stays in "quick stop active" before it switches off (quick stop
 /// option code 2: stop, then go to switch on disabled).

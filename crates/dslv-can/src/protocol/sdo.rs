@@ -3,9 +3,9 @@
 
 use std::time::Duration;
 
-use crate::canopen::{SdoReply, SdoRequest};
 use crate::error::{CanError, SdoAbortCode};
-use crate::frame::{Frame, NodeId};
+use crate::protocol::canopen::{SdoReply, SdoRequest};
+use crate::protocol::frame::{Frame, NodeId};
 
 /// Largest segmented upload accepted, in bytes (device names and similar strings).
 pub const MAX_UPLOAD: usize = 1024;

@@ -12,15 +12,15 @@ use dslv_types::{
     TrackTelemetry, VehicleState,
 };
 
-use crate::canopen::{
+use crate::config::{GatewayConfig, TorqueMode, velocity_unit_rpm};
+use crate::error::{CanError, SdoAbortCode};
+use crate::protocol::canopen::{
     DriveCommand, DriveMotion, DriveStatus, Emcy, Message, NavRaw, NmtCommand, NmtState,
     VelocityCommand,
 };
-use crate::cia402::{Cia402State, Goal, MODE_CSV, Sequencer, StatusWord};
-use crate::config::{GatewayConfig, TorqueMode, velocity_unit_rpm};
-use crate::error::{CanError, SdoAbortCode};
-use crate::frame::{Frame, NodeId};
-use crate::sdo::{SdoClient, SdoDone, SdoOp};
+use crate::protocol::cia402::{Cia402State, Goal, MODE_CSV, Sequencer, StatusWord};
+use crate::protocol::frame::{Frame, NodeId};
+use crate::protocol::sdo::{SdoClient, SdoDone, SdoOp};
 
 /// Most fault-reset edges the enable sequence tries before giving up.
 pub const MAX_FAULT_RESETS: u32 = 3;
@@ -523,8 +523,8 @@ impl Gateway {
     }
 
     /// The receive filters the gateway needs (for kernel filtering on SocketCAN).
-    pub fn filters(&self) -> Vec<crate::bus::Filter> {
-        use crate::bus::Filter;
+    pub fn filters(&self) -> Vec<crate::transport::bus::Filter> {
+        use crate::transport::bus::Filter;
         let mut nodes: Vec<u32> = self
             .drives
             .iter()
@@ -862,7 +862,7 @@ impl Gateway {
         }
     }
 
-    fn on_nav_sdo_step(&mut self, now: Duration, step: crate::sdo::SdoStep) {
+    fn on_nav_sdo_step(&mut self, now: Duration, step: crate::protocol::sdo::SdoStep) {
         if let Some(f) = step.send {
             self.out.push(f);
         }
@@ -888,7 +888,7 @@ impl Gateway {
         self.next_sdo(now, i);
     }
 
-    fn on_sdo_step(&mut self, now: Duration, i: usize, step: crate::sdo::SdoStep) {
+    fn on_sdo_step(&mut self, now: Duration, i: usize, step: crate::protocol::sdo::SdoStep) {
         if let Some(f) = step.send {
             self.out.push(f);
         }
@@ -1311,7 +1311,7 @@ impl Gateway {
         };
         for (i, target) in targets.into_iter().enumerate() {
             self.drives[i].command = Command {
-                controlword: crate::cia402::CW_ENABLE_OPERATION,
+                controlword: crate::protocol::cia402::CW_ENABLE_OPERATION,
                 target,
             };
             self.drives[i].fresh_status = false;
@@ -1485,7 +1485,7 @@ impl Gateway {
                     CommandMode::Velocity => "zero velocity",
                 };
                 for d in &mut self.drives {
-                    d.command = Command::new(crate::cia402::CW_ENABLE_OPERATION);
+                    d.command = Command::new(crate::protocol::cia402::CW_ENABLE_OPERATION);
                     d.stop_confirmed
                         .push(format!("drive {}: {what} sent", d.node));
                 }
@@ -1524,11 +1524,11 @@ impl Gateway {
                     self.stop_step = StopStep::Disable;
                     self.stop_step_since = now;
                     for d in &mut self.drives {
-                        d.command = Command::new(crate::cia402::CW_DISABLE_VOLTAGE);
+                        d.command = Command::new(crate::protocol::cia402::CW_DISABLE_VOLTAGE);
                     }
                 } else {
                     for d in &mut self.drives {
-                        d.command = Command::new(crate::cia402::CW_QUICK_STOP);
+                        d.command = Command::new(crate::protocol::cia402::CW_QUICK_STOP);
                     }
                 }
                 self.send_commands();
@@ -1561,7 +1561,7 @@ impl Gateway {
                     return;
                 }
                 for d in &mut self.drives {
-                    d.command = Command::new(crate::cia402::CW_DISABLE_VOLTAGE);
+                    d.command = Command::new(crate::protocol::cia402::CW_DISABLE_VOLTAGE);
                 }
                 self.send_commands();
             }

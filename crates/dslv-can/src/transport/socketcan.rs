@@ -12,9 +12,9 @@ use socketcan::{
 use tokio::sync::mpsc;
 use tokio::task::JoinHandle;
 
-use crate::bus::{BusStats, CanBus, Filter};
 use crate::error::CanError;
-use crate::frame::{Frame, FrameKind};
+use crate::protocol::frame::{Frame, FrameKind};
+use crate::transport::bus::{BusStats, CanBus, Filter};
 
 /// Linux `ENOBUFS`: the interface's transmit queue is full (busy bus, slow controller).
 const ENOBUFS: i32 = 105;
@@ -359,7 +359,7 @@ mod tests {
             Frame::new(0x181, &[1, 2, 3, 4]).unwrap(),
             Frame::new_extended(0x1234_5678, &[9]).unwrap(),
             Frame::new_remote(0x701, false, 1).unwrap(),
-            Frame::new_error(crate::frame::CAN_ERR_BUSOFF, [0; 8]).unwrap(),
+            Frame::new_error(crate::protocol::frame::CAN_ERR_BUSOFF, [0; 8]).unwrap(),
         ] {
             let sc = to_socketcan(&f).unwrap();
             assert_eq!(from_socketcan(&sc).unwrap(), f);

@@ -7,7 +7,7 @@ use std::sync::{Arc, Mutex, MutexGuard};
 use tokio::sync::Notify;
 
 use crate::error::CanError;
-use crate::frame::{CAN_ERR_BUSOFF, CAN_ERR_RESTARTED, Frame, FrameKind};
+use crate::protocol::frame::{CAN_ERR_BUSOFF, CAN_ERR_RESTARTED, Frame, FrameKind};
 
 /// A receive filter: a frame passes when `frame.id & mask == id & mask` (SocketCAN's
 /// `can_filter` rule). Error frames are not filtered: every bus delivers them.

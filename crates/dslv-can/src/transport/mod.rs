@@ -1,0 +1,7 @@
+//! The transport room: the [`CanBus`](bus::CanBus) trait and its buses, the in-process
+//! loopback and (feature `socketcan`, on by default) Linux SocketCAN. Imports `protocol`
+//! (frames) and `error` only.
+
+pub(crate) mod bus;
+#[cfg(feature = "socketcan")]
+pub(crate) mod socketcan;
