@@ -7,7 +7,7 @@ use serde::{Deserialize, Serialize};
 
 use dslv_types::CommandMode;
 
-use crate::error::CanError;
+use crate::error::{CanError, ConfigError};
 use crate::protocol::frame::NodeId;
 
 /// Which CiA 402 torque mode the drives run in.
@@ -164,6 +164,19 @@ pub struct DriveConfig {
     /// 1.0 (rpm, the maxon EPOS4 default).
     #[serde(default = "default_velocity_unit_rpm")]
     pub velocity_unit_rpm: f64,
+    /// Quick stop deceleration written to each drive's 0x6085 at set-up, in the drive's
+    /// acceleration unit (maxon EPOS4: rpm/s at the motor); with quick stop option code 2
+    /// (0x605A, also written) the drives ramp to standstill at it, then switch off.
+    /// Optional, default 50000 (4580 rpm, the full-scale speed limit, in 92 ms).
+    #[serde(default = "default_quick_stop_deceleration")]
+    pub quick_stop_deceleration: u32,
+}
+
+/// Default quick stop deceleration (0x6085) \[drive acceleration units\].
+pub(crate) const DEFAULT_QUICK_STOP_DECELERATION: u32 = 50_000;
+
+fn default_quick_stop_deceleration() -> u32 {
+    DEFAULT_QUICK_STOP_DECELERATION
 }
 
 fn default_velocity_unit_rpm() -> f64 {
@@ -174,7 +187,7 @@ fn default_velocity_unit_rpm() -> f64 {
 /// through 1:160 and the 0.15 m sprocket, 1.5 times the 450 W motor's rated 3000 rpm (a
 /// design value; the seed paper gives no motor speed). The seed's fastest command, the
 /// variable scenario's 130 deg/s outer sprocket (0.340 m/s), is below it.
-pub const DEFAULT_MAX_BELT_SPEED_MPS: f64 = 0.45;
+pub(crate) const DEFAULT_MAX_BELT_SPEED_MPS: f64 = 0.45;
 
 fn default_max_belt_speed_mps() -> f64 {
     DEFAULT_MAX_BELT_SPEED_MPS
@@ -188,13 +201,13 @@ impl DriveConfig {
 }
 
 /// 0x60A9 "SI unit velocity" for rpm: prefix 10^0, revolutions (0xB4) per minute (0x47).
-pub const SI_UNIT_RPM: u32 = 0x00B4_4700;
+pub(crate) const SI_UNIT_RPM: u32 = 0x00B4_4700;
 
 /// Motor rpm per unit of velocity actual for a 0x60A9 "SI unit velocity" value (CiA 402
 /// with the unit codes of CiA 303-2): bits 24..31 a signed power of ten, bits 16..23 the
 /// numerator (0xB4 revolution), bits 8..15 the time unit (0x03 second, 0x47 minute,
 /// 0x48 hour), bits 0..7 zero. For example 0x00B44700 = 1 rpm, 0xFDB44700 = 0.001 rpm.
-pub fn velocity_unit_rpm(si_unit: u32) -> Result<f64, String> {
+pub(crate) fn velocity_unit_rpm(si_unit: u32) -> Result<f64, String> {
     let [reserved, time, numerator, prefix] = si_unit.to_le_bytes();
     let exponent = prefix as i8;
     if numerator != 0xB4 || reserved != 0 || !(-9..=3).contains(&exponent) {
@@ -236,6 +249,11 @@ pub struct EmulatorConfig {
     /// Default 0x00B44700 (rpm).
     #[serde(default = "default_si_unit_velocity")]
     pub si_unit_velocity: u32,
+    /// How long after each SYNC the emulated drives send their synchronous TPDOs \[µs\]
+    /// (sampled at the SYNC); past the synchronous window 0x1007 they drop them.
+    /// Optional, default 0 (at once).
+    #[serde(default)]
+    pub tpdo_delay_us: u32,
 }
 
 fn default_si_unit_velocity() -> u32 {
@@ -305,12 +323,14 @@ impl Default for GatewayConfig {
                 invert_left: false,
                 invert_right: false,
                 velocity_unit_rpm: 1.0,
+                quick_stop_deceleration: DEFAULT_QUICK_STOP_DECELERATION,
             },
             vehicle: VehicleConfig { track_gauge_m: 1.3 },
             emulator: EmulatorConfig {
                 rated_torque_mnm: 1430,
                 plant_step_us: 1_000,
                 si_unit_velocity: SI_UNIT_RPM,
+                tpdo_delay_us: 0,
             },
         }
     }
@@ -348,24 +368,30 @@ fn ms(v: impl Into<u64>) -> Duration {
 impl GatewayConfig {
     /// Read and validate a TOML file.
     pub fn load(path: &Path) -> Result<Self, CanError> {
-        let text = std::fs::read_to_string(path).map_err(|e| CanError::ConfigFile {
-            path: path.display().to_string(),
-            reason: e.to_string(),
+        let text = std::fs::read_to_string(path).map_err(|e| {
+            CanError::Config(ConfigError::File {
+                path: path.display().to_string(),
+                reason: e.to_string(),
+            })
         })?;
         Self::from_toml(&text).map_err(|e| match e {
-            CanError::ConfigFile { reason, .. } => CanError::ConfigFile {
-                path: path.display().to_string(),
-                reason,
-            },
+            CanError::Config(ConfigError::File { reason, .. }) => {
+                CanError::Config(ConfigError::File {
+                    path: path.display().to_string(),
+                    reason,
+                })
+            }
             other => other,
         })
     }
 
     /// Parse and validate TOML text.
     pub fn from_toml(text: &str) -> Result<Self, CanError> {
-        let c: Self = toml::from_str(text).map_err(|e| CanError::ConfigFile {
-            path: "<text>".into(),
-            reason: e.to_string(),
+        let c: Self = toml::from_str(text).map_err(|e| {
+            CanError::Config(ConfigError::File {
+                path: "<text>".into(),
+                reason: e.to_string(),
+            })
         })?;
         c.validate()?;
         Ok(c)
@@ -379,10 +405,10 @@ impl GatewayConfig {
     /// Check every field; the error names the first bad one.
     pub fn validate(&self) -> Result<(), CanError> {
         let bad = |field: &'static str, reason: &str| {
-            Err(CanError::Config {
+            Err(CanError::Config(ConfigError::Field {
                 field,
                 reason: reason.to_string(),
-            })
+            }))
         };
         for (field, id) in [
             ("nodes.gateway", self.nodes.gateway),
@@ -475,13 +501,19 @@ impl GatewayConfig {
         if !pos(d.velocity_unit_rpm) {
             return bad("drive.velocity_unit_rpm", "must be positive and finite");
         }
+        if d.quick_stop_deceleration == 0 {
+            return bad(
+                "drive.quick_stop_deceleration",
+                "must be in 1..=4294967295 (0 would never stop the ramp)",
+            );
+        }
         if self.emulator.si_unit_velocity != 0
             && let Err(e) = velocity_unit_rpm(self.emulator.si_unit_velocity)
         {
-            return Err(CanError::Config {
+            return Err(CanError::Config(ConfigError::Field {
                 field: "emulator.si_unit_velocity",
                 reason: e,
-            });
+            }));
         }
         if !pos(d.gear_ratio) {
             return bad("drive.gear_ratio", "must be positive and finite");
@@ -613,25 +645,25 @@ mod tests {
         c.nodes.left = 0;
         assert!(matches!(
             c.validate(),
-            Err(CanError::Config {
+            Err(CanError::Config(ConfigError::Field {
                 field: "nodes.left",
                 ..
-            })
+            }))
         ));
         let mut c = GatewayConfig::default();
         c.nodes.right = c.nodes.left;
         assert!(matches!(
             c.validate(),
-            Err(CanError::Config { field: "nodes", .. })
+            Err(CanError::Config(ConfigError::Field { field: "nodes", .. }))
         ));
         let mut c = GatewayConfig::default();
         c.drive.efficiency = f64::NAN;
         assert!(matches!(
             c.validate(),
-            Err(CanError::Config {
+            Err(CanError::Config(ConfigError::Field {
                 field: "drive.efficiency",
                 ..
-            })
+            }))
         ));
     }
 
@@ -702,7 +734,7 @@ mod tests {
         }
         let t = base.replace("[drive]\n", "[drive]\ncommand = \"speed\"\n");
         match GatewayConfig::from_toml(&t) {
-            Err(CanError::ConfigFile { reason, .. }) => {
+            Err(CanError::Config(ConfigError::File { reason, .. })) => {
                 assert!(
                     reason.contains("speed") && reason.contains("velocity"),
                     "{reason}"
@@ -730,10 +762,10 @@ mod tests {
             assert!(
                 matches!(
                     c.validate(),
-                    Err(CanError::Config {
+                    Err(CanError::Config(ConfigError::Field {
                         field: "drive.max_belt_speed_mps",
                         ..
-                    })
+                    }))
                 ),
                 "{bad}"
             );
@@ -754,10 +786,10 @@ mod tests {
         c.emulator.si_unit_velocity = 0x1234_5678;
         assert!(matches!(
             c.validate(),
-            Err(CanError::Config {
+            Err(CanError::Config(ConfigError::Field {
                 field: "emulator.si_unit_velocity",
                 ..
-            })
+            }))
         ));
     }
 }

@@ -1,4 +1,6 @@
-//! The crate's one error type.
+//! The crate's errors, by layer: [`TransportError`] (buses), [`SdoError`] (the SDO
+//! service), [`ConfigError`] (configuration files and values), each wrapped in
+//! [`CanError`] with `#[from]`, so a caller matches on the layer it cares about.
 
 use std::time::Duration;
 
@@ -33,79 +35,6 @@ pub enum CanError {
         /// What was wrong.
         reason: String,
     },
-    /// The `--bus` value is not `loopback` or `socketcan:IFACE`.
-    #[error("bus {0:?} is not `loopback` or `socketcan:IFACE`")]
-    InvalidBusSpec(String),
-    /// The operating system's CAN socket failed.
-    #[error("CAN interface {iface}: {source}")]
-    Io {
-        /// The interface name.
-        iface: String,
-        /// The OS error.
-        #[source]
-        source: std::io::Error,
-    },
-    /// The transmit queue stayed full (`ENOBUFS`) through every retry.
-    #[error("CAN interface {iface}: transmit buffer full after {attempts} attempts")]
-    TxBufferFull {
-        /// The interface name.
-        iface: String,
-        /// How many writes were tried.
-        attempts: u32,
-    },
-    /// The bus is closed (every other endpoint or the reader task went away).
-    #[error("CAN bus closed")]
-    BusClosed,
-    /// The controller is bus-off and does not send.
-    #[error("CAN controller is bus-off")]
-    BusOff,
-    /// The SDO server answered with an abort.
-    #[error("SDO {index:#06x}:{subindex} on node {node}: aborted with {code}")]
-    SdoAbort {
-        /// The node.
-        node: NodeId,
-        /// Object index.
-        index: u16,
-        /// Object sub-index.
-        subindex: u8,
-        /// The abort code.
-        code: SdoAbortCode,
-    },
-    /// The SDO server did not answer in time (the client sent abort 0x05040000).
-    #[error("SDO {index:#06x}:{subindex} on node {node}: no reply within {timeout:?} (abort sent)")]
-    SdoTimeout {
-        /// The node.
-        node: NodeId,
-        /// Object index.
-        index: u16,
-        /// Object sub-index.
-        subindex: u8,
-        /// The configured timeout.
-        timeout: Duration,
-    },
-    /// The SDO server answered something that does not fit the request.
-    #[error("SDO {index:#06x}:{subindex} on node {node}: unexpected reply: {reason}")]
-    SdoProtocol {
-        /// The node.
-        node: NodeId,
-        /// Object index.
-        index: u16,
-        /// Object sub-index.
-        subindex: u8,
-        /// What was wrong.
-        reason: String,
-    },
-    /// A second SDO request to a node that already has one outstanding.
-    #[error("node {0} already has an SDO request outstanding")]
-    SdoBusy(NodeId),
-    /// A configuration value is out of range.
-    #[error("config field `{field}`: {reason}")]
-    Config {
-        /// The TOML field.
-        field: &'static str,
-        /// Why it is rejected.
-        reason: String,
-    },
     /// The drive profile gives the other quantity than `drive.command` says the gateway
     /// commands (track forces in velocity mode or belt speeds in torque mode). Never
     /// converted silently.
@@ -120,14 +49,15 @@ pub enum CanError {
         /// The configured command mode.
         config: dslv_types::CommandMode,
     },
-    /// A configuration file that cannot be read or parsed.
-    #[error("config {path}: {reason}")]
-    ConfigFile {
-        /// The file.
-        path: String,
-        /// What went wrong.
-        reason: String,
-    },
+    /// A bus failed (socket, queue, bus-off, closed).
+    #[error(transparent)]
+    Transport(#[from] TransportError),
+    /// An SDO transfer failed (abort, timeout, wrong reply).
+    #[error(transparent)]
+    Sdo(#[from] SdoError),
+    /// A configuration file or value is rejected.
+    #[error(transparent)]
+    Config(#[from] ConfigError),
     /// A drive did not report boot-up after the NMT reset.
     #[error("node {node} sent no boot-up within {timeout:?} after NMT reset")]
     NoBootUp {
@@ -175,6 +105,105 @@ pub enum CanError {
         /// The text given.
         spec: String,
         /// What was wrong.
+        reason: String,
+    },
+}
+
+/// A CAN bus failed: the transport layer's errors.
+#[derive(Debug, thiserror::Error)]
+pub enum TransportError {
+    /// The `--bus` value is not `loopback` or `socketcan:IFACE`.
+    #[error("bus {0:?} is not `loopback` or `socketcan:IFACE`")]
+    InvalidBusSpec(String),
+    /// The operating system's CAN socket failed.
+    #[error("CAN interface {iface}: {source}")]
+    Io {
+        /// The interface name.
+        iface: String,
+        /// The OS error.
+        #[source]
+        source: std::io::Error,
+    },
+    /// The transmit queue stayed full (`ENOBUFS`) through every retry.
+    #[error("CAN interface {iface}: transmit buffer full after {attempts} attempts")]
+    TxBufferFull {
+        /// The interface name.
+        iface: String,
+        /// How many writes were tried.
+        attempts: u32,
+    },
+    /// The bus is closed (every other endpoint or the reader task went away).
+    #[error("CAN bus closed")]
+    Closed,
+    /// The controller is bus-off and does not send.
+    #[error("CAN controller is bus-off")]
+    BusOff,
+}
+
+/// An SDO transfer failed: the SDO client's errors. "Try again" (a late or busy server)
+/// is [`SdoError::Timeout`] / [`SdoError::Busy`]; [`SdoError::Abort`] is the server's
+/// refusal.
+#[derive(Debug, thiserror::Error)]
+pub enum SdoError {
+    /// The SDO server answered with an abort.
+    #[error("SDO {index:#06x}:{subindex} on node {node}: aborted with {code}")]
+    Abort {
+        /// The node.
+        node: NodeId,
+        /// Object index.
+        index: u16,
+        /// Object sub-index.
+        subindex: u8,
+        /// The abort code.
+        code: SdoAbortCode,
+    },
+    /// The SDO server did not answer in time (the client sent abort 0x05040000).
+    #[error("SDO {index:#06x}:{subindex} on node {node}: no reply within {timeout:?} (abort sent)")]
+    Timeout {
+        /// The node.
+        node: NodeId,
+        /// Object index.
+        index: u16,
+        /// Object sub-index.
+        subindex: u8,
+        /// The configured timeout.
+        timeout: Duration,
+    },
+    /// The SDO server answered something that does not fit the request.
+    #[error("SDO {index:#06x}:{subindex} on node {node}: unexpected reply: {reason}")]
+    Protocol {
+        /// The node.
+        node: NodeId,
+        /// Object index.
+        index: u16,
+        /// Object sub-index.
+        subindex: u8,
+        /// What was wrong.
+        reason: String,
+    },
+    /// A second SDO request to a node that already has one outstanding.
+    #[error("node {0} already has an SDO request outstanding")]
+    Busy(NodeId),
+}
+
+/// A configuration is rejected: a file that cannot be read or parsed (the reason of a
+/// TOML error shows the line with a caret), or a field outside its range.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    /// A configuration value is out of range.
+    #[error("config field `{field}`: {reason}")]
+    Field {
+        /// The TOML field.
+        field: &'static str,
+        /// Why it is rejected.
+        reason: String,
+    },
+    /// A configuration file that cannot be read or parsed.
+    #[error("config {path}: {reason}")]
+    File {
+        /// The file.
+        path: String,
+        /// What went wrong.
         reason: String,
     },
 }

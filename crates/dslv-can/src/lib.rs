@@ -37,27 +37,24 @@ mod tests;
 mod transport;
 
 pub use config::{
-    BusConfig, ConnectionLossAction, DEFAULT_MAX_BELT_SPEED_MPS, DriveConfig, EmulatorConfig,
-    GatewayConfig, NodesConfig, SI_UNIT_RPM, TimingConfig, TorqueMode, VehicleConfig,
-    velocity_unit_rpm,
+    BusConfig, ConnectionLossAction, DriveConfig, EmulatorConfig, GatewayConfig, NodesConfig,
+    TimingConfig, TorqueMode, VehicleConfig,
 };
 pub use device::emulator::{
     DriveEmulator, FaultKind, FaultSpec, Plant, PlantReading, Side, TrackMotion, VehicleEmulator,
 };
 pub use device::run::{EmulatorReport, run_emulator};
-pub use error::{CanError, SdoAbortCode};
+pub use error::{CanError, ConfigError, SdoAbortCode, SdoError, TransportError};
 pub use master::gateway::{
     BeltSpeedProfile, DriveProfile, DriveReport, Gateway, GatewayIo, Phase, StopReason,
-    configuration_script,
 };
-pub use master::run::{DriveOptions, DriveProgress, TrafficLog, run_drive};
+pub use master::run::{DriveOptions, DriveProgress, run_drive};
 pub use protocol::canopen::{
     DriveCommand, DriveMotion, DriveStatus, Emcy, Message, NavRaw, NmtCommand, NmtState, SdoReply,
     SdoRequest, VelocityCommand,
 };
-pub use protocol::cia402::{Cia402State, Goal, Sequencer, StatusWord};
+pub use protocol::cia402::Cia402State;
 pub use protocol::frame::{Frame, FrameKind, LogRecord, NodeId};
-pub use protocol::sdo::{SdoClient, SdoDone, SdoOp, SdoStep};
 pub use transport::bus::{BusSpec, BusStats, CanBus, Filter, LoopbackBus, LoopbackHub};
 #[cfg(feature = "socketcan")]
-pub use transport::socketcan::{Backoff, SocketCanBus};
+pub use transport::socketcan::SocketCanBus;

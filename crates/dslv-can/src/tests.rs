@@ -11,7 +11,7 @@ use dslv_types::{
 
 use crate::config::{GatewayConfig, TorqueMode};
 use crate::device::emulator::{FaultSpec, Plant, PlantReading, Side, TrackMotion, VehicleEmulator};
-use crate::error::CanError;
+use crate::error::{CanError, SdoError};
 use crate::master::gateway::{
     BeltSpeedProfile, DriveProfile, DriveReport, Gateway, Phase, StopReason,
 };
@@ -109,6 +109,8 @@ struct Rig {
     drop: Option<DropRule>,
     /// Frames of the emulated vehicle replaced on the way (a drive that answers otherwise).
     rewrite: Option<RewriteRule>,
+    /// Frames of the emulated vehicle that reach the bus twice (a non-conforming drive).
+    twice: Option<DropRule>,
 }
 
 /// Which of the emulated vehicle's frames are lost, by time and frame.
@@ -161,6 +163,7 @@ impl Rig {
             gateway_alive: true,
             drop: None,
             rewrite: None,
+            twice: None,
         };
         rig.emu_send(out);
         rig
@@ -172,6 +175,9 @@ impl Rig {
                 continue;
             }
             let f = self.rewrite.as_ref().map_or(f, |r| r(&f));
+            if self.twice.as_ref().is_some_and(|d| d(self.now, &f)) {
+                let _ = self.emu_bus.send(&f);
+            }
             let _ = self.emu_bus.send(&f);
         }
     }
@@ -668,7 +674,9 @@ fn wrong_sdo_replies_fail_setup_with_a_protocol_error() {
     let mut rig = Rig::new(&cfg(), &["wrong-sdo:right"], None);
     let report = rig.run_until_done(Duration::from_secs(3));
     match &report.reason {
-        StopReason::SetupFailed(CanError::SdoProtocol { node, .. }) => assert_eq!(node.get(), 2),
+        StopReason::SetupFailed(CanError::Sdo(SdoError::Protocol { node, .. })) => {
+            assert_eq!(node.get(), 2)
+        }
         r => panic!("{r:?}"),
     }
 }
@@ -678,7 +686,7 @@ fn silent_sdo_server_times_out_with_an_abort() {
     let mut rig = Rig::new(&cfg(), &["sdo-silent:left"], None);
     let report = rig.run_until_done(Duration::from_secs(3));
     match &report.reason {
-        StopReason::SetupFailed(CanError::SdoTimeout { node, index, .. }) => {
+        StopReason::SetupFailed(CanError::Sdo(SdoError::Timeout { node, index, .. })) => {
             assert_eq!(node.get(), 1);
             assert_eq!(*index, 0x1000);
         }
@@ -1355,12 +1363,12 @@ fn a_drive_without_cyclic_synchronous_velocity_fails_setup_with_its_sdo_abort() 
     }));
     let report = rig.run_until_done(Duration::from_secs(3));
     match &report.reason {
-        StopReason::SetupFailed(CanError::SdoAbort {
+        StopReason::SetupFailed(CanError::Sdo(SdoError::Abort {
             node,
             index: 0x6060,
             code,
             ..
-        }) => {
+        })) => {
             assert_eq!(node.get(), 2);
             assert_eq!(code.0, 0x0609_0030);
         }
@@ -1401,4 +1409,340 @@ fn velocity_drives_stop_their_belts_when_the_gateway_disappears() {
     }
     assert!(rig.emu.reading().left.speed.0.abs() < 1e-3);
     assert!(rig.emu.reading().right.speed.0.abs() < 1e-3);
+}
+
+/// The controlword of every RPDO1 the gateway sent to `node`, in order.
+fn controlwords(rig: &Rig, node: u32) -> Vec<u16> {
+    rig.sent_by_gateway
+        .iter()
+        .filter(|f| f.id() == 0x200 + node)
+        .filter_map(|f| f.data().get(..2).map(|b| u16::from_le_bytes([b[0], b[1]])))
+        .collect()
+}
+
+#[test]
+fn the_stop_waits_for_the_quick_stop_ramp_before_disabling() {
+    let mut c = velocity_cfg();
+    // A slow ramp (about 200 ms from the right belt's 407 rpm) and room to wait for it.
+    c.drive.quick_stop_deceleration = 2_000;
+    c.timing.stop_step_timeout_ms = 1_000;
+    let mut rig = Rig::velocity(&c, &[], None);
+    rig.run_until_phase(Phase::Run, Duration::from_secs(2));
+    rig.run_for(Duration::from_millis(500));
+    for side in [Side::Left, Side::Right] {
+        let od = rig.emu.drive(side).dictionary();
+        assert_eq!(od.get(0x605A, 0), 2, "quick stop option code written");
+        assert_eq!(od.get(0x6085, 0), 2_000, "quick stop deceleration written");
+    }
+    let start = rig.emu.drive(Side::Right).dictionary().get(0x606C, 0);
+    assert!(start > 100, "the right belt runs: {start}");
+    let now = rig.now;
+    rig.gw.stop(now, StopReason::Shutdown);
+    let mut ramp = Vec::new();
+    while !rig.gw.is_done() {
+        assert!(rig.now < now + Duration::from_secs(3), "stop never ended");
+        rig.step();
+        let d = rig.emu.drive(Side::Right);
+        if d.state() == Cia402State::QuickStopActive {
+            ramp.extend(d.applied_velocity());
+        }
+    }
+    let report = rig.gw.take_report().unwrap();
+    assert!(
+        ramp.iter().any(|&v| v > 0 && i64::from(v) < start),
+        "the emulated drive ramps down: {ramp:?}"
+    );
+    for (side, node) in [(Side::Left, 1), (Side::Right, 2)] {
+        assert!(
+            !rig.emu.drive(side).quick_stop_cut_short(),
+            "drive {node}: disable voltage cut the ramp ({:?})",
+            report.stop_log
+        );
+        assert!(
+            report
+                .stop_log
+                .iter()
+                .any(|l| l.starts_with(&format!("drive {node}: quick-stop ramp ended"))),
+            "{:?}",
+            report.stop_log
+        );
+        let cws = controlwords(&rig, node);
+        let qs = cws
+            .iter()
+            .position(|&c| c == 0x0002)
+            .expect("quick stop sent");
+        assert!(
+            cws[qs..].contains(&0x0000),
+            "disable voltage after the quick stop"
+        );
+    }
+    rig.assert_safe_state(&report);
+}
+
+#[test]
+fn a_stop_whose_ramp_outlasts_the_step_timeout_says_so_and_disables() {
+    let mut c = velocity_cfg();
+    c.drive.quick_stop_deceleration = 200;
+    c.timing.stop_step_timeout_ms = 100;
+    let mut rig = Rig::velocity(&c, &[], None);
+    rig.run_until_phase(Phase::Run, Duration::from_secs(2));
+    rig.run_for(Duration::from_millis(500));
+    let now = rig.now;
+    rig.gw.stop(now, StopReason::Shutdown);
+    let report = rig.run_until_done(Duration::from_secs(2));
+    assert!(
+        report
+            .stop_log
+            .iter()
+            .any(|l| l.starts_with("drive 2: quick-stop ramp NOT ended within 100 ms")),
+        "{:?}",
+        report.stop_log
+    );
+    rig.assert_safe_state(&report);
+}
+
+#[test]
+fn a_faulted_drive_is_not_reported_as_quick_stopped() {
+    let mut rig = Rig::new(&cfg(), &["drive-fault:left@0.2"], None);
+    let report = rig.run_until_done(Duration::from_secs(3));
+    assert!(
+        report
+            .stop_log
+            .iter()
+            .any(|l| l.starts_with("drive 1: no quick stop: the drive is in fault")),
+        "{:?}",
+        report.stop_log
+    );
+    assert!(
+        !report
+            .stop_log
+            .iter()
+            .any(|l| l.starts_with("drive 1: quick stop confirmed")),
+        "{:?}",
+        report.stop_log
+    );
+    assert!(
+        report
+            .stop_log
+            .iter()
+            .any(|l| l.starts_with("drive 2: quick stop confirmed")),
+        "{:?}",
+        report.stop_log
+    );
+    rig.assert_safe_state(&report);
+}
+
+#[test]
+fn a_fault_seen_only_in_the_statusword_is_reported_as_such() {
+    let mut rig = Rig::new(&cfg(), &["drive-fault:left@0.2"], None);
+    // The EMCY never reaches the gateway: only the statusword tells of the fault.
+    rig.drop = Some(Box::new(|_, f: &Frame| f.id() == 0x081));
+    let report = rig.run_until_done(Duration::from_secs(3));
+    match report.reason {
+        StopReason::DriveFaultStatus {
+            node,
+            statusword,
+            error_code,
+        } => {
+            assert_eq!(node.get(), 1);
+            assert_eq!(statusword & 0x4F, 0x08, "{statusword:#06x}");
+            assert_eq!(error_code, Some(0x2310), "0x603F read by SDO");
+        }
+        ref r => panic!("{r:?}"),
+    }
+    assert_eq!(report.reason.kind(), "drive-fault");
+    let text = report.reason.to_string();
+    assert!(
+        text.contains("statusword 0x0208") && text.contains("no EMCY received"),
+        "{text}"
+    );
+    assert!(!text.contains("EMCY 0x0000"), "{text}");
+    assert!(text.contains("error code 0x603F = 0x2310"), "{text}");
+    rig.assert_safe_state(&report);
+}
+
+#[test]
+fn the_gateway_writes_the_synchronous_window() {
+    let mut rig = Rig::new(&cfg(), &[], None);
+    rig.run_until_phase(Phase::Run, Duration::from_secs(2));
+    // Three quarters of the 5 ms cycle.
+    assert_eq!(rig.emu.drive(Side::Left).dictionary().get(0x1007, 0), 3_750);
+    assert_eq!(
+        rig.emu.drive(Side::Right).dictionary().get(0x1007, 0),
+        3_750
+    );
+}
+
+#[test]
+fn a_cycle_with_a_tpdo_twice_is_missed_not_sampled() {
+    let mut rig = Rig::new(&cfg(), &[], Some(1.0));
+    // Drive 2's TPDO1 arrives twice in every cycle of alternate 100 ms.
+    rig.twice = Some(Box::new(|now: Duration, f: &Frame| {
+        f.id() == 0x182 && (now.as_millis() / 100) % 2 == 1
+    }));
+    let report = rig.run_until_done(Duration::from_secs(4));
+    assert!(
+        matches!(report.reason, StopReason::Completed),
+        "{:?}",
+        report.reason
+    );
+    assert_eq!(report.samples + report.missed_feedback, report.cycles);
+    // About half the 200 cycles are missed, the others sampled.
+    assert!(report.missed_feedback >= 80, "{report:?}");
+    assert!(report.samples >= 80, "{report:?}");
+}
+
+#[test]
+fn samples_come_from_one_sync_at_any_tpdo_delay() {
+    // Within the 3.75 ms window every cycle gives a sample; past it the drives send
+    // nothing (never a TPDO after the next SYNC), and the run never starts.
+    for delay_us in [0u32, 1_000, 3_000, 3_750] {
+        let mut c = cfg();
+        c.emulator.tpdo_delay_us = delay_us;
+        let mut rig = Rig::new(&c, &[], Some(1.0));
+        let report = rig.run_until_done(Duration::from_secs(4));
+        assert!(
+            matches!(report.reason, StopReason::Completed),
+            "{delay_us} us: {:?}",
+            report.reason
+        );
+        assert!(
+            report.missed_feedback <= 1,
+            "{delay_us} us: {} of {} cycles missed",
+            report.missed_feedback,
+            report.cycles
+        );
+    }
+    for delay_us in [4_000u32, 6_000, 12_000] {
+        let mut c = cfg();
+        c.emulator.tpdo_delay_us = delay_us;
+        let mut rig = Rig::new(&c, &[], Some(1.0));
+        let report = rig.run_until_done(Duration::from_secs(4));
+        // No statusword arrives: the enable sequence (or, were it enabled, the feedback
+        // watch) stops it.
+        assert!(
+            matches!(report.reason.kind(), "setup-failed" | "stale-feedback"),
+            "{delay_us} us: {:?}",
+            report.reason
+        );
+        assert_eq!(
+            report.samples, 0,
+            "{delay_us} us: no sample from outside the window"
+        );
+        rig.assert_safe_state(&report);
+    }
+}
+
+#[test]
+fn the_pdos_the_gateway_does_not_use_are_disabled() {
+    let mut rig = Rig::new(&cfg(), &[], None);
+    rig.run_until_phase(Phase::Run, Duration::from_secs(2));
+    for (side, n) in [(Side::Left, 1i64), (Side::Right, 2)] {
+        let od = rig.emu.drive(side).dictionary();
+        for (comm, base) in [
+            (0x1401, 0x300),
+            (0x1402, 0x400),
+            (0x1403, 0x500),
+            (0x1802, 0x380),
+            (0x1803, 0x480),
+        ] {
+            assert_eq!(od.get(comm, 1), 0x8000_0000 | (base + n), "{comm:#06x}");
+        }
+    }
+    // The factory TPDO3 (statusword, every 100 ms) is silent from then on.
+    let mut tap = rig.hub.endpoint();
+    let mut third = 0;
+    let end = rig.now + Duration::from_millis(500);
+    while rig.now < end {
+        rig.step();
+        while let Some(f) = tap.try_recv().unwrap() {
+            if matches!(f.id(), 0x381 | 0x382) {
+                third += 1;
+            }
+        }
+    }
+    assert_eq!(third, 0, "TPDO3 frames after the set-up");
+}
+
+#[test]
+fn a_clean_stop_disarms_the_drives_heartbeat_consumers() {
+    let mut rig = Rig::new(&cfg(), &[], None);
+    rig.run_until_phase(Phase::Run, Duration::from_secs(2));
+    for side in [Side::Left, Side::Right] {
+        let armed = rig.emu.drive(side).dictionary().get(0x1016, 1);
+        assert_eq!(armed, (127 << 16) | 200, "armed during the run");
+    }
+    rig.run_for(Duration::from_millis(200));
+    let now = rig.now;
+    rig.gw.stop(now, StopReason::Shutdown);
+    let report = rig.run_until_done(Duration::from_secs(1));
+    for (side, node) in [(Side::Left, 1), (Side::Right, 2)] {
+        assert_eq!(rig.emu.drive(side).dictionary().get(0x1016, 1), 0);
+        assert!(
+            report
+                .stop_log
+                .iter()
+                .any(|l| l == &format!("drive {node}: heartbeat consumer 0x1016 disarmed")),
+            "{:?}",
+            report.stop_log
+        );
+    }
+    // The gateway is gone, and the drives stay quiet: no watchdog EMCY.
+    rig.gateway_alive = false;
+    let mut tap = rig.hub.endpoint();
+    let end = rig.now + Duration::from_secs(1);
+    while rig.now < end {
+        rig.step();
+    }
+    while let Some(f) = tap.try_recv().unwrap() {
+        assert!(
+            !matches!(f.id(), 0x081 | 0x082),
+            "EMCY after the stop: {f:?}"
+        );
+    }
+    rig.assert_safe_state(&report);
+}
+
+#[test]
+fn a_drive_that_leaves_nmt_operational_is_started_again_and_stopped() {
+    // With and without the drive's EMCY about it: either way the stop must reach it.
+    for emcy in [false, true] {
+        let mut c = cfg();
+        // A drive that keeps going when it leaves operational: RPDOs no longer reach it.
+        c.drive.connection_loss = crate::config::ConnectionLossAction::None;
+        let mut rig = Rig::new(&c, &[], None);
+        if !emcy {
+            rig.drop = Some(Box::new(|_, f: &Frame| f.id() == 0x082));
+        }
+        rig.run_until_phase(Phase::Run, Duration::from_secs(2));
+        rig.run_for(Duration::from_millis(300));
+        let mut other = rig.hub.endpoint();
+        other
+            .send(
+                &Message::Nmt {
+                    command: crate::protocol::canopen::NmtCommand::PreOperational,
+                    node: Some(crate::protocol::frame::NodeId::new(2).unwrap()),
+                }
+                .encode(),
+            )
+            .unwrap();
+        let report = rig.run_until_done(Duration::from_secs(2));
+        let kind = if emcy { "drive-fault" } else { "drive-nmt" };
+        assert_eq!(report.reason.kind(), kind, "{:?}", report.reason);
+        assert!(
+            report.stop_log.iter().any(|l| l
+                == "drive 2: NMT pre-operational ignores RPDOs: NMT start sent to run the stop sequence"),
+            "emcy {emcy}: {:?}",
+            report.stop_log
+        );
+        assert!(
+            report
+                .stop_log
+                .iter()
+                .any(|l| l.starts_with("drive 2: disabled (switch on disabled")),
+            "emcy {emcy}: {:?}",
+            report.stop_log
+        );
+        rig.assert_safe_state(&report);
+    }
 }

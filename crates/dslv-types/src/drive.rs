@@ -275,7 +275,7 @@ impl DriveProgram {
                 right: r,
             })
         };
-        if !(dt.0 > 0.0 && dt.0.is_finite()) || !duration.0.is_finite() {
+        if !(dt.0 > 0.0 && dt.0.is_finite() && duration.0.is_finite()) {
             return at(0.0).or_else(|| at(duration.0));
         }
         let steps = (duration.0 / dt.0).floor() as u64;

@@ -11,26 +11,33 @@ use dslv_types::{
 
 use crate::config::{GatewayConfig, SI_UNIT_RPM, velocity_unit_rpm};
 use crate::device::od::{Access, DataType, ObjectDictionary, SdoServer};
-use crate::error::{CanError, SdoAbortCode};
+use crate::error::{CanError, ConfigError, SdoAbortCode};
 use crate::protocol::canopen::{Emcy, Message, NavRaw, NmtCommand, NmtState, SdoReply, SdoRequest};
 use crate::protocol::cia402::{Cia402State, MODE_CSV};
 use crate::protocol::frame::{CAN_ERR_BUSOFF, Frame, NodeId};
 
-/// How long a drive stays in "quick stop active" before it switches off (quick stop
-/// option code 2: stop, then go to switch on disabled).
-pub const QUICK_STOP_HOLD: Duration = Duration::from_millis(20);
+/// The shortest time a drive stays in "quick stop active" before it switches off by
+/// itself (quick stop option codes 1–4); a ramp from speed takes |velocity| / 0x6085.
+pub(crate) const QUICK_STOP_HOLD: Duration = Duration::from_millis(20);
+/// The emulated drives' default quick stop option code (0x605A): 2, the quick-stop ramp
+/// (0x6085), then switch on disabled.
+pub(crate) const DEFAULT_QUICK_STOP_OPTION: i64 = 2;
+/// The emulated drives' default quick stop deceleration (0x6085) \[velocity units/s\].
+pub(crate) const DEFAULT_QUICK_STOP_DECELERATION: i64 = 50_000;
+/// Event timer of the emulated drives' factory TPDO3 (statusword) \[ms\].
+pub(crate) const FACTORY_TPDO3_EVENT_MS: i64 = 100;
 /// EMCY code of the injected drive fault: 0x2310 "continuous over-current".
-pub const EMCY_OVERCURRENT: u16 = 0x2310;
+pub(crate) const EMCY_OVERCURRENT: u16 = 0x2310;
 /// EMCY code when the gateway's heartbeat is lost: 0x8130.
-pub const EMCY_HEARTBEAT: u16 = 0x8130;
+pub(crate) const EMCY_HEARTBEAT: u16 = 0x8130;
 /// EMCY code when the RPDO event timer expires: 0x8250.
-pub const EMCY_RPDO_TIMEOUT: u16 = 0x8250;
+pub(crate) const EMCY_RPDO_TIMEOUT: u16 = 0x8250;
 /// EMCY code when the plant (vehicle model) fails: 0xFF00 device specific.
-pub const EMCY_PLANT: u16 = 0xFF00;
+pub(crate) const EMCY_PLANT: u16 = 0xFF00;
 /// How far the plant may lag real time while no drive is operational and nothing happens
 /// on the bus (it catches up, step by step, at the next frame or timer). Bounds how late
 /// a plant failure is noticed and how many steps one catch-up takes.
-pub const PLANT_MAX_LAG: Duration = Duration::from_millis(100);
+pub(crate) const PLANT_MAX_LAG: Duration = Duration::from_millis(100);
 
 /// Motion of one track's sprocket (what a shaft encoder after the gear sees).
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
@@ -260,6 +267,8 @@ fn drive_dictionary(node: NodeId, rated_mnm: u32, si_unit_velocity: u32) -> Obje
     od.add(0x1000, 0, U32, Const, 0x0002_0192);
     od.add(0x1001, 0, U8, Ro, 0);
     od.add_text(0x1008, 0, "dslv emulated CiA 402 track drive");
+    od.add(0x1006, 0, U32, Rw, 0);
+    od.add(0x1007, 0, U32, Rw, 0);
     od.add(0x1016, 0, U8, Ro, 1);
     od.add(0x1016, 1, U32, Rw, 0);
     od.add(0x1017, 0, U16, Rw, 0);
@@ -301,8 +310,22 @@ fn drive_dictionary(node: NodeId, rated_mnm: u32, si_unit_velocity: u32) -> Obje
     od.set(0x1A00, 0, 1);
     od.set(0x1A01, 1, 0x6064_0020);
     od.set(0x1A01, 0, 1);
+    // A factory TPDO3, event-driven: the statusword every 100 ms until disabled.
+    od.set(0x1A02, 1, 0x6041_0010);
+    od.set(0x1A02, 0, 1);
+    od.set(0x1802, 5, FACTORY_TPDO3_EVENT_MS);
     od.add_ranged(0x6007, 0, I16, Rw, 1, 0, 3);
     od.add(0x603F, 0, U16, Ro, 0);
+    od.add_ranged(0x605A, 0, I16, Rw, DEFAULT_QUICK_STOP_OPTION, -1, 8);
+    od.add_ranged(
+        0x6085,
+        0,
+        U32,
+        Rw,
+        DEFAULT_QUICK_STOP_DECELERATION,
+        1,
+        i64::from(u32::MAX),
+    );
     od.add(0x6040, 0, U16, Rw, 0);
     od.add(0x6041, 0, U16, Ro, 0x0240);
     od.add(0x6060, 0, I8, Rw, 0);
@@ -353,6 +376,19 @@ pub struct DriveEmulator {
     last_rpdo: Option<Duration>,
     latched: Option<Frame>,
     quick_stop_since: Option<Duration>,
+    /// The quick-stop ramp: the velocity it starts from \[units of 0x606C\] and how
+    /// long it takes (|velocity| / 0x6085, at least [`QUICK_STOP_HOLD`]).
+    quick_stop_ramp: (i32, Duration),
+    /// The velocity the ramp has reached now \[units of 0x606C\].
+    ramp_velocity: i32,
+    /// A controlword switched the drive off in "quick stop active" (transition 12): the
+    /// power stage went off mid-ramp and the motor coasted.
+    quick_stop_cut: bool,
+    /// How long after a SYNC the synchronous TPDOs go out (their values are sampled at
+    /// the SYNC); beyond the synchronous window 0x1007 (when set) they are dropped.
+    tpdo_delay: Duration,
+    /// Synchronous TPDOs sampled at a SYNC and due at a later time.
+    delayed_tpdos: Vec<(Duration, Frame)>,
     enabled_at: Option<Duration>,
     faults: Vec<(FaultSpec, bool)>,
     silent: bool,
@@ -383,6 +419,11 @@ impl DriveEmulator {
             last_rpdo: None,
             latched: None,
             quick_stop_since: None,
+            quick_stop_ramp: (0, QUICK_STOP_HOLD),
+            ramp_velocity: 0,
+            quick_stop_cut: false,
+            tpdo_delay: Duration::ZERO,
+            delayed_tpdos: Vec::new(),
             enabled_at: None,
             faults: faults.into_iter().map(|f| (f, false)).collect(),
             silent: false,
@@ -418,8 +459,9 @@ impl DriveEmulator {
         self.nmt
     }
 
-    /// The object dictionary (read access for tests and diagnostics).
-    pub fn dictionary(&self) -> &ObjectDictionary {
+    /// The object dictionary (read access for tests).
+    #[cfg(test)]
+    pub(crate) fn dictionary(&self) -> &ObjectDictionary {
         &self.od
     }
 
@@ -485,6 +527,18 @@ impl DriveEmulator {
         }
         if s == Cia402State::QuickStopActive && self.state != s {
             self.quick_stop_since = Some(now);
+            // The ramp starts from the motor's actual speed.
+            let from = self.od.get(0x606C, 0);
+            let decel = self.od.get(0x6085, 0).max(1) as f64;
+            let ramp = Duration::from_secs_f64(from.unsigned_abs() as f64 / decel);
+            self.quick_stop_ramp = (from as i32, ramp.max(QUICK_STOP_HOLD));
+            self.ramp_velocity = from as i32;
+            if self.od.get(0x605A, 0) <= 0 {
+                // Option code 0 (or a vendor code): disable drive function, no ramp.
+                self.state = Cia402State::QuickStopActive;
+                self.set_state(Cia402State::SwitchOnDisabled, now);
+                return;
+            }
         }
         self.state = s;
         self.od.set(0x6041, 0, i64::from(s.statusword().0));
@@ -578,6 +632,9 @@ impl DriveEmulator {
         if let Some(s) = next
             && s != self.state
         {
+            if self.state == S::QuickStopActive && s == S::SwitchOnDisabled {
+                self.quick_stop_cut = true;
+            }
             self.set_state(s, now);
         }
     }
@@ -589,18 +646,32 @@ impl DriveEmulator {
     }
 
     /// The velocity the speed loop holds now \[units of 0x606C\] in velocity mode (9)
-    /// with NMT operational: target velocity 0x60FF in "operation enabled", 0 in "quick
-    /// stop active" (the quick stop brakes to standstill); `None` in any other mode or
-    /// state (no speed loop running).
+    /// with NMT operational: target velocity 0x60FF in "operation enabled", the
+    /// quick-stop ramp (0x6085) down to 0 in "quick stop active"; `None` in any other
+    /// mode or state (no speed loop running).
     pub fn applied_velocity(&self) -> Option<i32> {
         if self.nmt != NmtState::Operational || self.od.get(0x6060, 0) != i64::from(MODE_CSV) {
             return None;
         }
         match self.state {
             Cia402State::OperationEnabled => Some(self.od.get(0x60FF, 0) as i32),
-            Cia402State::QuickStopActive => Some(0),
+            Cia402State::QuickStopActive => Some(self.ramp_velocity),
             _ => None,
         }
+    }
+
+    /// The same drive sending its synchronous TPDOs `delay` after each SYNC (a slow
+    /// drive, or a late one); a delay past the synchronous window 0x1007 drops them, as
+    /// CiA 301 says. Use before [`DriveEmulator::boot`].
+    pub fn with_tpdo_delay(mut self, delay: Duration) -> Self {
+        self.tpdo_delay = delay;
+        self
+    }
+
+    /// Whether a controlword ever switched this drive off in "quick stop active"
+    /// (CiA 402 transition 12), cutting its quick-stop ramp.
+    pub fn quick_stop_cut_short(&self) -> bool {
+        self.quick_stop_cut
     }
 
     /// Set the torque the speed loop applies in velocity mode \[‰\] (from the plant's
@@ -746,11 +817,25 @@ impl DriveEmulator {
                     self.write_rpdo(0, &f, now, out);
                 }
                 self.update_torque_actual();
+                let window = Duration::from_micros(self.od.get(0x1007, 0) as u64);
+                // Outside the synchronous window a conforming drive does not send.
+                let in_window = window.is_zero() || self.tpdo_delay <= window;
+                let mut sampled = Vec::new();
                 for n in 0..4u16 {
                     let tt = self.od.get(0x1800 + n, 2);
-                    if (1..=240).contains(&tt) && self.sync_count.is_multiple_of(tt as u32) {
-                        self.send_tpdo(n, out);
+                    if in_window
+                        && (1..=240).contains(&tt)
+                        && self.sync_count.is_multiple_of(tt as u32)
+                    {
+                        self.send_tpdo(n, &mut sampled);
                     }
+                }
+                if self.tpdo_delay.is_zero() {
+                    out.append(&mut sampled);
+                } else {
+                    let due = now + self.tpdo_delay;
+                    self.delayed_tpdos
+                        .extend(sampled.into_iter().map(|f| (due, f)));
                 }
             }
             Message::Rpdo { node, frame, n }
@@ -834,6 +919,18 @@ impl DriveEmulator {
     /// Time-driven behaviour at `now`: heartbeat, watchdogs, quick-stop completion and
     /// scheduled faults.
     pub fn poll(&mut self, now: Duration, out: &mut Vec<Frame>) {
+        if self.delayed_tpdos.iter().any(|(due, _)| *due <= now) {
+            let (due, later): (Vec<_>, Vec<_>) = self
+                .delayed_tpdos
+                .drain(..)
+                .partition(|(due, _)| *due <= now);
+            self.delayed_tpdos = later;
+            if self.nmt == NmtState::Operational {
+                for (_, f) in due {
+                    self.emit(out, f);
+                }
+            }
+        }
         if let Some(t0) = self.enabled_at {
             for i in 0..self.faults.len() {
                 let (spec, fired) = self.faults[i];
@@ -850,10 +947,14 @@ impl DriveEmulator {
                 }
             }
         }
-        if let (Some(since), Cia402State::QuickStopActive) = (self.quick_stop_since, self.state)
-            && now >= since + QUICK_STOP_HOLD
-        {
-            self.set_state(Cia402State::SwitchOnDisabled, now);
+        if let (Some(since), Cia402State::QuickStopActive) = (self.quick_stop_since, self.state) {
+            let (from, ramp) = self.quick_stop_ramp;
+            let left = 1.0 - (now.saturating_sub(since)).as_secs_f64() / ramp.as_secs_f64();
+            self.ramp_velocity = (f64::from(from) * left.max(0.0)).round() as i32;
+            // Codes 1–4 end in switch on disabled, 5–8 hold standstill in quick stop.
+            if now >= since + ramp && (1..=4).contains(&self.od.get(0x605A, 0)) {
+                self.set_state(Cia402State::SwitchOnDisabled, now);
+            }
         }
         let consumer = self.od.get(0x1016, 1);
         let timeout = Duration::from_millis((consumer & 0xFFFF) as u64);
@@ -895,7 +996,7 @@ impl DriveEmulator {
             for n in 0..4u16 {
                 let timer = self.od.get(0x1800 + n, 5);
                 let tt = self.od.get(0x1800 + n, 2);
-                if tt >= 254 && timer > 0 {
+                if tt >= 254 && timer > 0 && pdo_cob_valid(&self.od, 0x1800 + n) {
                     let step = Duration::from_millis(timer as u64);
                     let due = self.next_tpdo_event[n as usize].get_or_insert(now);
                     if now >= *due {
@@ -928,6 +1029,9 @@ impl DriveEmulator {
         const AFTER: Duration = Duration::from_nanos(1);
         let mut due: Option<Duration> = None;
         let mut at = |t: Duration| due = Some(due.map_or(t, |d| d.min(t)));
+        for (t, _) in &self.delayed_tpdos {
+            at(*t);
+        }
         if let Some(t0) = self.enabled_at {
             for (spec, fired) in &self.faults {
                 if !fired {
@@ -936,7 +1040,10 @@ impl DriveEmulator {
             }
         }
         if let (Some(since), Cia402State::QuickStopActive) = (self.quick_stop_since, self.state) {
-            at(since + QUICK_STOP_HOLD);
+            // The ramp itself advances with the plant steps of an operational drive.
+            if (1..=4).contains(&self.od.get(0x605A, 0)) {
+                at(since + self.quick_stop_ramp.1);
+            }
         }
         let timeout = Duration::from_millis((self.od.get(0x1016, 1) & 0xFFFF) as u64);
         if let Some(seen) = self.gateway_seen
@@ -961,7 +1068,7 @@ impl DriveEmulator {
             for n in 0..4u16 {
                 let timer = self.od.get(0x1800 + n, 5);
                 let tt = self.od.get(0x1800 + n, 2);
-                if tt >= 254 && timer > 0 {
+                if tt >= 254 && timer > 0 && pdo_cob_valid(&self.od, 0x1800 + n) {
                     // Not yet armed: `poll` arms (and sends) it at once.
                     at(self.next_tpdo_event[n as usize].unwrap_or(Duration::ZERO));
                 }
@@ -974,7 +1081,7 @@ impl DriveEmulator {
 /// The emulated navigation node: NMT, heartbeat, a small SDO server and three TPDOs with
 /// the vehicle's pose on every SYNC (layout in [`NavRaw`]).
 #[derive(Debug)]
-pub struct NavNode {
+pub(crate) struct NavNode {
     node: NodeId,
     od: ObjectDictionary,
     sdo: SdoServer,
@@ -1117,16 +1224,21 @@ impl<P: Plant> VehicleEmulator<P> {
         let rpm_per_unit = if unit == 0 {
             cfg.drive.velocity_unit_rpm
         } else {
-            velocity_unit_rpm(unit).map_err(|reason| CanError::Config {
-                field: "emulator.si_unit_velocity",
-                reason,
+            velocity_unit_rpm(unit).map_err(|reason| {
+                CanError::Config(ConfigError::Field {
+                    field: "emulator.si_unit_velocity",
+                    reason,
+                })
             })?
         };
+        let tpdo_delay = Duration::from_micros(u64::from(cfg.emulator.tpdo_delay_us));
         Ok(Self {
             left: DriveEmulator::new(cfg.left(), rated, side(Side::Left))
-                .with_si_unit_velocity(unit),
+                .with_si_unit_velocity(unit)
+                .with_tpdo_delay(tpdo_delay),
             right: DriveEmulator::new(cfg.right(), rated, side(Side::Right))
-                .with_si_unit_velocity(unit),
+                .with_si_unit_velocity(unit)
+                .with_tpdo_delay(tpdo_delay),
             rpm_per_unit,
             nav: cfg.navigation().map(NavNode::new),
             plant,

@@ -7,7 +7,7 @@ use crate::protocol::canopen::{SdoReply, SdoRequest};
 
 /// CANopen basic data types used by the emulated nodes.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum DataType {
+pub(crate) enum DataType {
     /// UNSIGNED8.
     U8,
     /// INTEGER8.
@@ -26,7 +26,7 @@ pub enum DataType {
 
 impl DataType {
     /// Size in bytes (0 for text).
-    pub fn size(self) -> usize {
+    pub(crate) fn size(self) -> usize {
         match self {
             Self::U8 | Self::I8 => 1,
             Self::U16 | Self::I16 => 2,
@@ -62,7 +62,7 @@ impl DataType {
 
 /// Access rights of an entry.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Access {
+pub(crate) enum Access {
     /// Read-only (may change inside the device).
     Ro,
     /// Read-write.
@@ -86,25 +86,25 @@ struct Entry {
 
 /// An object dictionary: (index, sub-index) → typed value with access rights.
 #[derive(Clone, Debug, Default)]
-pub struct ObjectDictionary {
+pub(crate) struct ObjectDictionary {
     entries: BTreeMap<(u16, u8), Entry>,
 }
 
 impl ObjectDictionary {
     /// An empty dictionary.
-    pub fn new() -> Self {
+    pub(crate) fn new() -> Self {
         Self::default()
     }
 
     /// Add a numeric entry with the full range of its type.
-    pub fn add(&mut self, index: u16, sub: u8, dtype: DataType, access: Access, value: i64) {
+    pub(crate) fn add(&mut self, index: u16, sub: u8, dtype: DataType, access: Access, value: i64) {
         let (min, max) = dtype.range();
         self.add_ranged(index, sub, dtype, access, value, min, max);
     }
 
     /// Add a numeric entry restricted to `min..=max`.
     #[allow(clippy::too_many_arguments)]
-    pub fn add_ranged(
+    pub(crate) fn add_ranged(
         &mut self,
         index: u16,
         sub: u8,
@@ -129,7 +129,7 @@ impl ObjectDictionary {
     }
 
     /// Add a read-only text entry.
-    pub fn add_text(&mut self, index: u16, sub: u8, text: &str) {
+    pub(crate) fn add_text(&mut self, index: u16, sub: u8, text: &str) {
         self.entries.insert(
             (index, sub),
             Entry {
@@ -145,34 +145,29 @@ impl ObjectDictionary {
     }
 
     /// Mark an entry as PDO-mappable.
-    pub fn set_mappable(&mut self, index: u16, sub: u8) {
+    pub(crate) fn set_mappable(&mut self, index: u16, sub: u8) {
         if let Some(e) = self.entries.get_mut(&(index, sub)) {
             e.mappable = true;
         }
     }
 
-    /// True if the entry exists.
-    pub fn contains(&self, index: u16, sub: u8) -> bool {
-        self.entries.contains_key(&(index, sub))
-    }
-
     /// An entry's type.
-    pub fn dtype(&self, index: u16, sub: u8) -> Option<DataType> {
+    pub(crate) fn dtype(&self, index: u16, sub: u8) -> Option<DataType> {
         self.entries.get(&(index, sub)).map(|e| e.dtype)
     }
 
     /// True if the entry may be mapped into a PDO.
-    pub fn is_mappable(&self, index: u16, sub: u8) -> bool {
+    pub(crate) fn is_mappable(&self, index: u16, sub: u8) -> bool {
         self.entries.get(&(index, sub)).is_some_and(|e| e.mappable)
     }
 
     /// The numeric value (0 for a missing entry).
-    pub fn get(&self, index: u16, sub: u8) -> i64 {
+    pub(crate) fn get(&self, index: u16, sub: u8) -> i64 {
         self.entries.get(&(index, sub)).map_or(0, |e| e.value)
     }
 
     /// Set a value from inside the device (no access check; clamped to the type).
-    pub fn set(&mut self, index: u16, sub: u8, value: i64) {
+    pub(crate) fn set(&mut self, index: u16, sub: u8, value: i64) {
         if let Some(e) = self.entries.get_mut(&(index, sub)) {
             let (lo, hi) = e.dtype.range();
             e.value = value.clamp(lo, hi);
@@ -195,7 +190,7 @@ impl ObjectDictionary {
     }
 
     /// Read over SDO: the value's bytes, enforcing access rights.
-    pub fn read(&self, index: u16, sub: u8) -> Result<Vec<u8>, SdoAbortCode> {
+    pub(crate) fn read(&self, index: u16, sub: u8) -> Result<Vec<u8>, SdoAbortCode> {
         let e = self.check_object(index, sub)?;
         if e.access == Access::Wo {
             return Err(SdoAbortCode::WRITE_ONLY);
@@ -207,7 +202,7 @@ impl ObjectDictionary {
     }
 
     /// Write over SDO, enforcing access rights, length and range.
-    pub fn write(&mut self, index: u16, sub: u8, bytes: &[u8]) -> Result<(), SdoAbortCode> {
+    pub(crate) fn write(&mut self, index: u16, sub: u8, bytes: &[u8]) -> Result<(), SdoAbortCode> {
         let e = self.check_object(index, sub)?;
         if matches!(e.access, Access::Ro | Access::Const) {
             return Err(SdoAbortCode::READ_ONLY);
@@ -228,18 +223,19 @@ impl ObjectDictionary {
 
 /// Decides whether a write may happen in the device's present state; returns the abort
 /// code otherwise.
-pub type WriteGuard<'a> = &'a dyn Fn(&ObjectDictionary, u16, u8, i64) -> Result<(), SdoAbortCode>;
+pub(crate) type WriteGuard<'a> =
+    &'a dyn Fn(&ObjectDictionary, u16, u8, i64) -> Result<(), SdoAbortCode>;
 
 /// The server side of SDO: expedited transfers and segmented upload.
 #[derive(Clone, Debug, Default)]
-pub struct SdoServer {
+pub(crate) struct SdoServer {
     upload: Option<(Vec<u8>, usize, bool)>,
 }
 
 impl SdoServer {
     /// Answer one request. Returns the reply and, for a successful write, the object
     /// written, so the device can react to it.
-    pub fn handle(
+    pub(crate) fn handle(
         &mut self,
         od: &mut ObjectDictionary,
         req: &SdoRequest,

@@ -7,7 +7,7 @@ use std::time::Duration;
 use tokio::time::Instant;
 
 use crate::device::emulator::{Plant, Side, VehicleEmulator};
-use crate::error::CanError;
+use crate::error::{CanError, TransportError};
 use crate::transport::bus::CanBus;
 
 /// The summary of an emulator run.
@@ -59,7 +59,7 @@ pub async fn run_emulator<B: CanBus, P: Plant>(
         for f in out.drain(..) {
             match bus.send(&f) {
                 Ok(()) => sent += 1,
-                Err(CanError::BusOff) => {}
+                Err(CanError::Transport(TransportError::BusOff)) => {}
                 Err(e) => tracing::warn!("emulator send failed: {e}"),
             }
         }
@@ -94,7 +94,7 @@ pub async fn run_emulator<B: CanBus, P: Plant>(
                             emu.handle(now, &f, &mut out);
                         }
                     }
-                    Err(CanError::BusClosed) => return Err(CanError::BusClosed),
+                    Err(CanError::Transport(TransportError::Closed)) => return Err(CanError::Transport(TransportError::Closed)),
                     Err(e) => {
                         tracing::warn!("emulator receive failed: {e}");
                         tokio::time::sleep(Duration::from_millis(10)).await;

@@ -13,7 +13,7 @@ use dslv_types::{
 };
 
 use crate::config::{GatewayConfig, TorqueMode, velocity_unit_rpm};
-use crate::error::{CanError, SdoAbortCode};
+use crate::error::{CanError, ConfigError, SdoAbortCode, SdoError, TransportError};
 use crate::protocol::canopen::{
     DriveCommand, DriveMotion, DriveStatus, Emcy, Message, NavRaw, NmtCommand, NmtState,
     VelocityCommand,
@@ -23,12 +23,35 @@ use crate::protocol::frame::{Frame, NodeId};
 use crate::protocol::sdo::{SdoClient, SdoDone, SdoOp};
 
 /// Most fault-reset edges the enable sequence tries before giving up.
-pub const MAX_FAULT_RESETS: u32 = 3;
+pub(crate) const MAX_FAULT_RESETS: u32 = 3;
 /// Quiet time after the last boot-up before configuring: a power-on boot-up and the one
 /// after our reset may both arrive, and SDO replies must not straddle them.
-pub const BOOT_SETTLE: Duration = Duration::from_millis(20);
+pub(crate) const BOOT_SETTLE: Duration = Duration::from_millis(20);
 /// Most times one drive's configuration restarts because it booted again.
-pub const MAX_CONFIG_RESTARTS: u32 = 3;
+pub(crate) const MAX_CONFIG_RESTARTS: u32 = 3;
+/// Quick stop option code (0x605A) the gateway writes: 2, the quick-stop ramp (0x6085),
+/// then switch on disabled.
+pub(crate) const QUICK_STOP_OPTION_RAMP: i16 = 2;
+/// Motor speed under which a drive in "quick stop active" counts as stopped \[rpm\]
+/// (for drives that hold standstill in quick stop, option codes 5–8).
+pub(crate) const STANDSTILL_RPM: f64 = 1.0;
+/// The synchronous window 0x1007 written to the drives: three quarters of the cycle
+/// \[µs\], leaving the last quarter for their TPDOs to reach the gateway before the next
+/// SYNC.
+pub(crate) fn sync_window_us(cycle_period_us: u32) -> u32 {
+    cycle_period_us / 4 * 3
+}
+
+/// An NMT state as the stop log names it.
+fn nmt_name(state: NmtState) -> &'static str {
+    match state {
+        NmtState::BootUp => "boot-up",
+        NmtState::Stopped => "stopped",
+        NmtState::Operational => "operational",
+        NmtState::PreOperational => "pre-operational",
+    }
+}
+
 /// CiA 402 device profile number in the low 16 bits of 0x1000.
 const PROFILE_402: u32 = 402;
 
@@ -116,10 +139,21 @@ pub enum StopReason {
     DriveFault {
         /// The drive.
         node: NodeId,
-        /// The EMCY error code (0x603F), 0 when seen only in the statusword.
+        /// The EMCY error code.
         code: u16,
         /// The error register.
         register: u8,
+    },
+    /// A drive's statusword reported a fault and no EMCY came with it (kind
+    /// `drive-fault`, like an EMCY fault).
+    DriveFaultStatus {
+        /// The drive.
+        node: NodeId,
+        /// The statusword (0x6041) that showed the fault.
+        statusword: u16,
+        /// The drive's error code 0x603F, read by SDO during the stop (`None` when the
+        /// read failed or did not happen).
+        error_code: Option<u16>,
     },
     /// A drive left "operation enabled" on its own (for example its own quick stop).
     DriveDisabled {
@@ -159,7 +193,7 @@ impl StopReason {
             Self::Completed => "completed",
             Self::Shutdown => "shutdown",
             Self::HeartbeatLost { .. } | Self::NavigationHeartbeatLost { .. } => "heartbeat-lost",
-            Self::DriveFault { .. } => "drive-fault",
+            Self::DriveFault { .. } | Self::DriveFaultStatus { .. } => "drive-fault",
             Self::DriveDisabled { .. } => "drive-disabled",
             Self::DriveNmt { .. } => "drive-nmt",
             Self::StaleFeedback { .. } => "stale-feedback",
@@ -208,6 +242,30 @@ impl fmt::Display for StopReason {
                     f,
                     "drive {node} fault: EMCY {code:#06x} ({desc}), error register {register:#04x}"
                 )
+            }
+            Self::DriveFaultStatus {
+                node,
+                statusword,
+                error_code,
+            } => {
+                let state = StatusWord(*statusword).state();
+                write!(
+                    f,
+                    "drive {node} fault: statusword {statusword:#06x} ({state}), no EMCY received"
+                )?;
+                match error_code {
+                    Some(code) => {
+                        let desc = Emcy {
+                            node: *node,
+                            code: *code,
+                            register: 0,
+                            vendor: [0; 5],
+                        }
+                        .describe();
+                        write!(f, "; error code 0x603F = {code:#06x} ({desc})")
+                    }
+                    None => Ok(()),
+                }
             }
             Self::DriveDisabled { node, state } => {
                 write!(f, "drive {node} left operation enabled: {state}")
@@ -308,6 +366,9 @@ enum StopStep {
     ZeroTarget,
     QuickStop,
     Disable,
+    /// SDO after the disable: read 0x603F of a drive whose fault only its statusword
+    /// showed, disarm the heartbeat consumer (0x1016) of each drive that is off.
+    Farewell,
 }
 
 #[derive(Debug)]
@@ -335,14 +396,27 @@ struct Drive {
     status: Option<(StatusWord, Duration)>,
     torque_actual: i16,
     motion: Option<(DriveMotion, Duration)>,
-    fresh_status: bool,
-    fresh_motion: bool,
+    /// How many TPDO1 (statusword) and TPDO2 (motion) arrived since the last SYNC: a
+    /// sample needs exactly one of each, or it could mix two SYNCs.
+    tpdo_count: [u8; 2],
     position_base: Option<i32>,
     position_acc: i64,
     sequencer: Sequencer,
     state_since: (Cia402State, Duration),
     command: Command,
     stop_confirmed: Vec<String>,
+    /// The stop sequence saw this drive in "quick stop active".
+    quick_stop_seen: bool,
+    /// The drive's quick stop is over: its ramp ended (switch on disabled by itself, or
+    /// standstill in quick stop active), or it never ramped (fault, already disabled).
+    quick_stop_over: bool,
+    /// The SDO requests of the stop's last step, and how many are done.
+    farewell: Vec<SdoOp>,
+    farewell_next: usize,
+    /// A stop-step request is outstanding (not one left from the configuration).
+    farewell_pending: bool,
+    /// The NMT state of the drive's last heartbeat.
+    nmt: Option<NmtState>,
 }
 
 impl Drive {
@@ -366,14 +440,19 @@ impl Drive {
             status: None,
             torque_actual: 0,
             motion: None,
-            fresh_status: false,
-            fresh_motion: false,
+            tpdo_count: [0; 2],
             position_base: None,
             position_acc: 0,
             sequencer: Sequencer::new(Goal::Enable),
             state_since: (Cia402State::Unknown, Duration::ZERO),
             command: Command::new(0),
             stop_confirmed: Vec::new(),
+            quick_stop_seen: false,
+            quick_stop_over: false,
+            farewell: Vec::new(),
+            farewell_next: 0,
+            farewell_pending: false,
+            nmt: None,
         }
     }
 
@@ -416,7 +495,8 @@ pub struct Gateway {
     nav_last_heartbeat: Option<Duration>,
     last_bootup: Duration,
     nav_raw: NavRaw,
-    nav_fresh: u8,
+    /// How many of each navigation TPDO (1..3) arrived since the last SYNC.
+    nav_count: [u8; 3],
     nav_time: Option<Duration>,
     phase: Phase,
     phase_since: Duration,
@@ -468,10 +548,10 @@ impl Gateway {
         if let Some(d) = duration
             && !(d.0.is_finite() && d.0 > 0.0)
         {
-            return Err(CanError::Config {
+            return Err(CanError::Config(ConfigError::Field {
                 field: "duration",
                 reason: "must be positive and finite".into(),
-            });
+            }));
         }
         let t = cfg.sdo_timeout();
         let drives = [
@@ -491,7 +571,7 @@ impl Gateway {
             nav_last_heartbeat: None,
             last_bootup: Duration::ZERO,
             nav_raw: NavRaw::default(),
-            nav_fresh: 0,
+            nav_count: [0; 3],
             nav_time: None,
             phase: Phase::Boot,
             phase_since: Duration::ZERO,
@@ -625,6 +705,11 @@ impl Gateway {
         for d in &mut self.drives {
             d.sequencer.set_goal(Goal::Disable);
         }
+        if enabled {
+            for i in 0..2 {
+                self.restart_for_stop(i);
+            }
+        }
         if !enabled {
             self.finish(now);
         }
@@ -642,7 +727,7 @@ impl Gateway {
     /// Tell the gateway a send failed (bus-off refusals are expected while bus-off).
     pub fn on_send_error(&mut self, now: Duration, err: &CanError) {
         match err {
-            CanError::BusOff => {
+            CanError::Transport(TransportError::BusOff) => {
                 if self.bus_off_since.is_none() {
                     self.bus_off_since = Some(now);
                 }
@@ -767,8 +852,36 @@ impl Gateway {
             return;
         }
         self.drives[i].last_heartbeat = Some(now);
+        self.drives[i].nmt = Some(state);
+        if self.phase == Phase::Stopping
+            && matches!(self.stop_step, StopStep::ZeroTarget | StopStep::QuickStop)
+        {
+            // It left operational during the stop (after an EMCY, say): its RPDOs matter.
+            self.restart_for_stop(i);
+        }
         if self.phase == Phase::Run && state != NmtState::Operational {
             self.stop(now, StopReason::DriveNmt { node, state });
+        }
+    }
+
+    /// The stop runs on RPDOs, which a drive out of NMT operational ignores (and it may
+    /// still be enabled): start such a drive again so that they reach it, and say so.
+    fn restart_for_stop(&mut self, i: usize) {
+        let d = &mut self.drives[i];
+        if let Some(state @ (NmtState::PreOperational | NmtState::Stopped)) = d.nmt {
+            self.out.push(
+                Message::Nmt {
+                    command: NmtCommand::Start,
+                    node: Some(d.node),
+                }
+                .encode(),
+            );
+            d.stop_confirmed.push(format!(
+                "drive {}: NMT {} ignores RPDOs: NMT start sent to run the stop sequence",
+                d.node,
+                nmt_name(state)
+            ));
+            d.nmt = Some(NmtState::Operational);
         }
     }
 
@@ -801,8 +914,10 @@ impl Gateway {
         if Some(node) == self.nav {
             match self.nav_raw.merge(n, frame) {
                 Ok(()) => {
-                    self.nav_fresh |= 1 << (n - 1);
-                    if self.nav_fresh == 0b111 {
+                    if let Some(c) = self.nav_count.get_mut(usize::from(n).wrapping_sub(1)) {
+                        *c = c.saturating_add(1);
+                    }
+                    if self.nav_count.iter().all(|&c| c > 0) {
                         self.nav_time = Some(now);
                     }
                 }
@@ -822,12 +937,12 @@ impl Gateway {
                 }
                 d.status = Some((StatusWord(s.statusword), now));
                 d.torque_actual = s.torque_actual;
-                d.fresh_status = true;
+                d.tpdo_count[0] = d.tpdo_count[0].saturating_add(1);
             }),
             2 => DriveMotion::decode(frame).map(|m| {
                 let d = &mut self.drives[i];
                 d.motion = Some((m, now));
-                d.fresh_motion = true;
+                d.tpdo_count[1] = d.tpdo_count[1].saturating_add(1);
                 if d.position_base.is_none() {
                     d.position_base = Some(m.position)
                 }
@@ -850,14 +965,17 @@ impl Gateway {
         let node = d.node;
         match st {
             Cia402State::OperationEnabled => {}
-            Cia402State::Fault | Cia402State::FaultReactionActive => self.stop(
-                now,
-                StopReason::DriveFault {
-                    node,
-                    code: 0,
-                    register: 0,
-                },
-            ),
+            Cia402State::Fault | Cia402State::FaultReactionActive => {
+                let statusword = d.status.map_or(0, |(s, _)| s.0);
+                self.stop(
+                    now,
+                    StopReason::DriveFaultStatus {
+                        node,
+                        statusword,
+                        error_code: None,
+                    },
+                );
+            }
             s => self.stop(now, StopReason::DriveDisabled { node, state: s }),
         }
     }
@@ -892,6 +1010,20 @@ impl Gateway {
         if let Some(f) = step.send {
             self.out.push(f);
         }
+        if self.phase == Phase::Stopping {
+            match step.done {
+                Some(done) if self.drives[i].farewell_pending => {
+                    self.drives[i].farewell_pending = false;
+                    self.on_farewell_sdo(now, i, done);
+                }
+                // A configuration request answered after the stop began: nothing to do.
+                _ => {}
+            }
+            if self.stop_step == StopStep::Farewell && !self.drives[i].farewell_pending {
+                self.next_farewell(now, i);
+            }
+            return;
+        }
         if self.drives[i].restart_pending {
             // Whatever ended the request from before the boot-up (its late answer, an
             // abort, a timeout) no longer matters: start the configuration again.
@@ -902,12 +1034,12 @@ impl Gateway {
         }
         match step.done {
             None => {}
-            Some(Err(CanError::SdoAbort {
+            Some(Err(CanError::Sdo(SdoError::Abort {
                 index: 0x60A9,
                 subindex: 0,
                 code: SdoAbortCode::NO_OBJECT | SdoAbortCode::NO_SUBINDEX,
                 ..
-            })) => {
+            }))) => {
                 // No SI unit object: velocity actual is in the configured unit.
                 let d = &mut self.drives[i];
                 d.velocity_rpm_per_unit = self.cfg.drive.velocity_unit_rpm;
@@ -1314,10 +1446,9 @@ impl Gateway {
                 controlword: crate::protocol::cia402::CW_ENABLE_OPERATION,
                 target,
             };
-            self.drives[i].fresh_status = false;
-            self.drives[i].fresh_motion = false;
+            self.drives[i].tpdo_count = [0; 2];
         }
-        self.nav_fresh = 0;
+        self.nav_count = [0; 3];
         if clamped {
             self.clamped += 1;
         }
@@ -1415,8 +1546,11 @@ impl Gateway {
         let Some((t, sent)) = self.pending_sample.take() else {
             return;
         };
-        let fresh = self.drives.iter().all(|d| d.fresh_status && d.fresh_motion)
-            && (self.nav.is_none() || self.nav_fresh == 0b111);
+        // Exactly one TPDO of each kind between this SYNC and the next: a missing one
+        // leaves old values, a second one (a late TPDO of the SYNC before, then this
+        // SYNC's) would mix two instants in one sample.
+        let fresh = self.drives.iter().all(|d| d.tpdo_count == [1, 1])
+            && (self.nav.is_none() || self.nav_count == [1; 3]);
         if !fresh {
             self.missed += 1;
             return;
@@ -1494,24 +1628,74 @@ impl Gateway {
                 self.stop_step_since = now;
             }
             StopStep::QuickStop => {
-                let done = |s: Cia402State| {
-                    matches!(
-                        s,
-                        Cia402State::QuickStopActive
-                            | Cia402State::SwitchOnDisabled
-                            | Cia402State::NotReadyToSwitchOn
-                            | Cia402State::Fault
-                    )
-                };
-                let all = self.drives.iter().all(|d| done(d.state()));
+                // Quick stop 0x0002 until each drive's ramp has ended: "disable voltage"
+                // in quick stop active is transition 12 (power stage off, the motor
+                // coasts), so it waits for switch on disabled (option codes 1–4) or
+                // standstill (5–8), bounded by the step timeout.
+                let since = self.stop_step_since;
+                for d in &mut self.drives {
+                    if d.quick_stop_over {
+                        continue;
+                    }
+                    let s = d.state();
+                    let sw = d.status.map_or(0, |(s, _)| s.0);
+                    let standstill = d.motion.is_some_and(|(m, t)| {
+                        t > since
+                            && f64::from(m.velocity).abs() * d.velocity_rpm_per_unit
+                                <= STANDSTILL_RPM
+                    });
+                    let line = match s {
+                        Cia402State::Fault | Cia402State::FaultReactionActive => Some(format!(
+                            "drive {}: no quick stop: the drive is in {s} (statusword {sw:#06x})",
+                            d.node
+                        )),
+                        Cia402State::SwitchOnDisabled | Cia402State::NotReadyToSwitchOn => {
+                            Some(if d.quick_stop_seen {
+                                format!(
+                                    "drive {}: quick-stop ramp ended ({s}, statusword {sw:#06x})",
+                                    d.node
+                                )
+                            } else {
+                                format!(
+                                    "drive {}: quick stop confirmed ({s}, statusword {sw:#06x})",
+                                    d.node
+                                )
+                            })
+                        }
+                        Cia402State::QuickStopActive => {
+                            if !d.quick_stop_seen {
+                                d.quick_stop_seen = true;
+                                d.stop_confirmed.push(format!(
+                                    "drive {}: quick stop confirmed ({s}, statusword {sw:#06x})",
+                                    d.node
+                                ));
+                            }
+                            standstill.then(|| {
+                                format!(
+                                    "drive {}: quick-stop ramp ended (standstill in {s})",
+                                    d.node
+                                )
+                            })
+                        }
+                        _ => None,
+                    };
+                    if let Some(line) = line {
+                        d.stop_confirmed.push(line);
+                        d.quick_stop_over = true;
+                    }
+                }
+                let all = self.drives.iter().all(|d| d.quick_stop_over);
                 if all || now >= self.stop_step_since + step_timeout {
                     for d in &mut self.drives {
+                        if d.quick_stop_over {
+                            continue;
+                        }
                         let s = d.state();
-                        let sw = d.status.map_or(0, |(s, _)| s.0);
-                        d.stop_confirmed.push(if done(s) {
+                        d.stop_confirmed.push(if d.quick_stop_seen {
                             format!(
-                                "drive {}: quick stop confirmed ({s}, statusword {sw:#06x})",
-                                d.node
+                                "drive {}: quick-stop ramp NOT ended within {} ms (last {s}): disabling",
+                                d.node,
+                                step_timeout.as_millis()
                             )
                         } else {
                             format!(
@@ -1557,7 +1741,7 @@ impl Gateway {
                             )
                         });
                     }
-                    self.finish(now);
+                    self.start_farewell(now);
                     return;
                 }
                 for d in &mut self.drives {
@@ -1565,6 +1749,110 @@ impl Gateway {
                 }
                 self.send_commands();
             }
+            StopStep::Farewell => {
+                if self
+                    .drives
+                    .iter()
+                    .all(|d| d.farewell_next >= d.farewell.len())
+                {
+                    self.finish(now);
+                }
+            }
+        }
+    }
+
+    /// The stop's SDO step: per drive, read 0x603F when only its statusword showed its
+    /// fault, and disarm its heartbeat consumer when it is off (so it does not trip after
+    /// the gateway has gone). A drive still on keeps its watchdog armed.
+    fn start_farewell(&mut self, now: Duration) {
+        self.stop_step = StopStep::Farewell;
+        self.stop_step_since = now;
+        let fault_node = match self.stop_reason {
+            Some(StopReason::DriveFaultStatus { node, .. }) => Some(node),
+            _ => None,
+        };
+        for i in 0..2 {
+            let d = &mut self.drives[i];
+            d.farewell.clear();
+            d.farewell_next = 0;
+            if Some(d.node) == fault_node {
+                d.farewell.push(SdoOp::read(0x603F, 0));
+            }
+            let off = matches!(
+                d.state(),
+                Cia402State::SwitchOnDisabled
+                    | Cia402State::NotReadyToSwitchOn
+                    | Cia402State::Fault
+            );
+            if off && d.last_heartbeat.is_some() {
+                d.farewell.push(SdoOp::write_u32(0x1016, 1, 0));
+            }
+            self.next_farewell(now, i);
+        }
+        if self
+            .drives
+            .iter()
+            .all(|d| d.farewell_next >= d.farewell.len())
+        {
+            self.finish(now);
+        }
+    }
+
+    fn next_farewell(&mut self, now: Duration, i: usize) {
+        let d = &mut self.drives[i];
+        let Some(&op) = d.farewell.get(d.farewell_next) else {
+            return;
+        };
+        if d.sdo.is_busy() {
+            // An answer from before is still due; the next poll or reply continues.
+            return;
+        }
+        match d.sdo.start(now, op) {
+            Ok(f) => {
+                d.farewell_pending = true;
+                self.out.push(f);
+            }
+            Err(e) => {
+                d.stop_confirmed.push(format!(
+                    "drive {}: {:#06x} not sent: {e}",
+                    d.node,
+                    op.object().0
+                ));
+                d.farewell_next += 1;
+                self.next_farewell(now, i);
+            }
+        }
+    }
+
+    /// The answer (or timeout) of a stop-step SDO request.
+    fn on_farewell_sdo(&mut self, now: Duration, i: usize, done: Result<SdoDone, CanError>) {
+        let d = &mut self.drives[i];
+        let node = d.node;
+        let line = match (&done, d.farewell.get(d.farewell_next).map(SdoOp::object)) {
+            (Ok(r), Some((0x603F, 0))) => {
+                let code = r.as_u32() as u16;
+                if let Some(StopReason::DriveFaultStatus { error_code, .. }) = &mut self.stop_reason
+                {
+                    *error_code = Some(code);
+                }
+                format!("drive {node}: error code 0x603F = {code:#06x}")
+            }
+            (Ok(_), Some((0x1016, 1))) => {
+                format!("drive {node}: heartbeat consumer 0x1016 disarmed")
+            }
+            (Ok(_), _) => return,
+            (Err(e), _) => format!("drive {node}: stop SDO failed: {e}"),
+        };
+        let d = &mut self.drives[i];
+        d.stop_confirmed.push(line);
+        d.farewell_next += 1;
+        self.next_farewell(now, i);
+        if self
+            .drives
+            .iter()
+            .all(|d| d.farewell_next >= d.farewell.len())
+        {
+            self.finish(now);
         }
     }
 
@@ -1612,7 +1900,7 @@ impl Gateway {
 
 /// The SDO writes and reads that configure one drive in pre-operational (CiA 301 PDO
 /// remapping: disable, clear count, write entries, set count, enable).
-pub fn configuration_script(cfg: &GatewayConfig, node: NodeId) -> Vec<SdoOp> {
+pub(crate) fn configuration_script(cfg: &GatewayConfig, node: NodeId) -> Vec<SdoOp> {
     let n = u32::from(node.get());
     let t = &cfg.timing;
     let sync_type: u8 = 1;
@@ -1646,6 +1934,13 @@ pub fn configuration_script(cfg: &GatewayConfig, node: NodeId) -> Vec<SdoOp> {
         s.push(SdoOp::write_u8(0x60C2, 2, (-3i8) as u8));
     }
     s.extend([
+        // Synchronous window: a conforming drive sends no synchronous TPDO later than
+        // this after SYNC, so none arrives after the next SYNC to mix two cycles.
+        SdoOp::write_u32(0x1007, 0, sync_window_us(cfg.timing.cycle_period_us)),
+        // Quick stop: ramp at 0x6085, then switch on disabled by itself (option code 2),
+        // so the stop sequence can wait for the ramp instead of trusting defaults.
+        SdoOp::write_u16(0x605A, 0, QUICK_STOP_OPTION_RAMP as u16),
+        SdoOp::write_u32(0x6085, 0, cfg.drive.quick_stop_deceleration),
         SdoOp::write_u16(0x6007, 0, cfg.drive.connection_loss.code() as u16),
         SdoOp::write_u32(
             0x1016,
@@ -1677,6 +1972,13 @@ pub fn configuration_script(cfg: &GatewayConfig, node: NodeId) -> Vec<SdoOp> {
         SdoOp::write_u8(0x1A01, 0, 2),
         SdoOp::write_u8(0x1801, 2, sync_type),
         SdoOp::write_u32(0x1801, 1, 0x280 + n),
+        // Unused PDOs off (bit 31): RPDO2..4 and TPDO3..4, such as a factory TPDO3 that
+        // sends by its event timer.
+        SdoOp::write_u32(0x1401, 1, 0x8000_0000 | (0x300 + n)),
+        SdoOp::write_u32(0x1402, 1, 0x8000_0000 | (0x400 + n)),
+        SdoOp::write_u32(0x1403, 1, 0x8000_0000 | (0x500 + n)),
+        SdoOp::write_u32(0x1802, 1, 0x8000_0000 | (0x380 + n)),
+        SdoOp::write_u32(0x1803, 1, 0x8000_0000 | (0x480 + n)),
         // Heartbeat last: monitoring starts when the drive has confirmed it.
         SdoOp::write_u16(0x1017, 0, t.drive_heartbeat_ms),
     ]);

@@ -11,14 +11,14 @@ use dslv_types::{Seconds, Source, TrajectoryMeta, TrajectoryWriter};
 use tokio::time::Instant;
 
 use crate::config::GatewayConfig;
-use crate::error::CanError;
+use crate::error::{CanError, TransportError};
 use crate::master::gateway::{DriveProfile, DriveReport, Gateway, Phase, StopReason};
 use crate::protocol::frame::{Frame, LogRecord};
 use crate::transport::bus::CanBus;
 
 /// A `candump -L` traffic log, flushed after every batch so a crash loses at most the
 /// frames of the current cycle.
-pub struct TrafficLog {
+pub(crate) struct TrafficLog {
     path: PathBuf,
     out: BufWriter<File>,
     iface: String,
@@ -223,7 +223,7 @@ pub async fn run_drive<B: CanBus>(
                         }
                     }
                     Err(e) => {
-                        if matches!(e, CanError::BusClosed) {
+                        if matches!(e, CanError::Transport(TransportError::Closed)) {
                             bus_alive = false;
                         }
                         gw.stop(now, StopReason::Error(format!("receiving: {e}")));

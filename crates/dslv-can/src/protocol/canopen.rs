@@ -7,21 +7,21 @@ use crate::error::{CanError, SdoAbortCode};
 use crate::protocol::frame::{Frame, FrameKind, NodeId};
 
 /// COB-ID of NMT commands.
-pub const COB_NMT: u32 = 0x000;
+pub(crate) const COB_NMT: u32 = 0x000;
 /// COB-ID of SYNC.
-pub const COB_SYNC: u32 = 0x080;
+pub(crate) const COB_SYNC: u32 = 0x080;
 /// Base COB-ID of EMCY (+ node id).
-pub const COB_EMCY: u32 = 0x080;
+pub(crate) const COB_EMCY: u32 = 0x080;
 /// Base COB-IDs of TPDO1..4 (+ node id).
-pub const COB_TPDO: [u32; 4] = [0x180, 0x280, 0x380, 0x480];
+pub(crate) const COB_TPDO: [u32; 4] = [0x180, 0x280, 0x380, 0x480];
 /// Base COB-IDs of RPDO1..4 (+ node id).
-pub const COB_RPDO: [u32; 4] = [0x200, 0x300, 0x400, 0x500];
+pub(crate) const COB_RPDO: [u32; 4] = [0x200, 0x300, 0x400, 0x500];
 /// Base COB-ID of SDO replies, server to client (+ node id).
-pub const COB_SDO_TX: u32 = 0x580;
+pub(crate) const COB_SDO_TX: u32 = 0x580;
 /// Base COB-ID of SDO requests, client to server (+ node id).
-pub const COB_SDO_RX: u32 = 0x600;
+pub(crate) const COB_SDO_RX: u32 = 0x600;
 /// Base COB-ID of heartbeat and boot-up (+ node id).
-pub const COB_HEARTBEAT: u32 = 0x700;
+pub(crate) const COB_HEARTBEAT: u32 = 0x700;
 
 fn malformed(what: &'static str, frame: &Frame, reason: impl Into<String>) -> CanError {
     CanError::Malformed {

@@ -4,17 +4,17 @@
 use std::fmt;
 
 /// Controlword 0x0006 "shutdown" (to Ready to switch on).
-pub const CW_SHUTDOWN: u16 = 0x0006;
+pub(crate) const CW_SHUTDOWN: u16 = 0x0006;
 /// Controlword 0x0007 "switch on".
-pub const CW_SWITCH_ON: u16 = 0x0007;
+pub(crate) const CW_SWITCH_ON: u16 = 0x0007;
 /// Controlword 0x000F "enable operation".
-pub const CW_ENABLE_OPERATION: u16 = 0x000F;
+pub(crate) const CW_ENABLE_OPERATION: u16 = 0x000F;
 /// Controlword 0x0000 "disable voltage".
-pub const CW_DISABLE_VOLTAGE: u16 = 0x0000;
+pub(crate) const CW_DISABLE_VOLTAGE: u16 = 0x0000;
 /// Controlword 0x0002 "quick stop".
-pub const CW_QUICK_STOP: u16 = 0x0002;
+pub(crate) const CW_QUICK_STOP: u16 = 0x0002;
 /// Controlword bit 7: fault reset, acted on at its 0→1 edge.
-pub const CW_FAULT_RESET: u16 = 0x0080;
+pub(crate) const CW_FAULT_RESET: u16 = 0x0080;
 
 /// 0x6060 modes of operation: profile torque.
 pub(crate) const MODE_PT: i8 = 4;
@@ -64,7 +64,7 @@ impl Cia402State {
 
     /// The statusword bits 0..6 a drive in this state reports (bit 4 "voltage enabled"
     /// set where the power stage is on, bit 9 "remote" set).
-    pub fn statusword(self) -> StatusWord {
+    pub(crate) fn statusword(self) -> StatusWord {
         StatusWord(match self {
             Self::NotReadyToSwitchOn => 0x0000,
             Self::SwitchOnDisabled => 0x0240,
@@ -87,7 +87,7 @@ impl fmt::Display for Cia402State {
 
 /// Object 0x6041, the drive's statusword.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
-pub struct StatusWord(pub u16);
+pub(crate) struct StatusWord(pub u16);
 
 impl StatusWord {
     /// The CiA 402 state the statusword reports (masks 0x4F / 0x6F).
@@ -113,21 +113,11 @@ impl StatusWord {
             Cia402State::Unknown
         }
     }
-
-    /// Bit 7: a warning is present.
-    pub fn warning(self) -> bool {
-        self.0 & 0x0080 != 0
-    }
-
-    /// Bit 9: the drive accepts commands over the bus.
-    pub fn remote(self) -> bool {
-        self.0 & 0x0200 != 0
-    }
 }
 
 /// What the sequencer is trying to reach.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Goal {
+pub(crate) enum Goal {
     /// Operation enabled, resetting a fault on the way.
     Enable,
     /// Quick stop, then switch on disabled (power stage off).
@@ -137,7 +127,7 @@ pub enum Goal {
 /// Chooses the next controlword from the reported state, one step at a time, so that a
 /// fault reset is always a 0→1 edge of bit 7 (a drive ignores a level).
 #[derive(Clone, Debug)]
-pub struct Sequencer {
+pub(crate) struct Sequencer {
     goal: Goal,
     last: Option<u16>,
     fault_resets: u32,
@@ -156,11 +146,6 @@ impl Sequencer {
     /// Change the goal (keeping the edge memory).
     pub fn set_goal(&mut self, goal: Goal) {
         self.goal = goal;
-    }
-
-    /// The goal.
-    pub fn goal(&self) -> Goal {
-        self.goal
     }
 
     /// How many fault-reset edges were sent.

@@ -5,15 +5,15 @@ use std::fmt;
 use crate::error::CanError;
 
 /// Largest 11-bit (standard) identifier.
-pub const MAX_STANDARD_ID: u32 = 0x7FF;
+pub(crate) const MAX_STANDARD_ID: u32 = 0x7FF;
 /// Largest 29-bit (extended) identifier.
-pub const MAX_EXTENDED_ID: u32 = 0x1FFF_FFFF;
+pub(crate) const MAX_EXTENDED_ID: u32 = 0x1FFF_FFFF;
 /// SocketCAN's error-frame flag in a `candump` identifier (`CAN_ERR_FLAG`).
 const CAN_ERR_FLAG: u32 = 0x2000_0000;
 /// Error class bit for "bus-off" (`CAN_ERR_BUSOFF`, linux/can/error.h).
-pub const CAN_ERR_BUSOFF: u32 = 0x0000_0040;
+pub(crate) const CAN_ERR_BUSOFF: u32 = 0x0000_0040;
 /// Error class bit for "controller restarted" (`CAN_ERR_RESTARTED`).
-pub const CAN_ERR_RESTARTED: u32 = 0x0000_0100;
+pub(crate) const CAN_ERR_RESTARTED: u32 = 0x0000_0100;
 
 /// A CANopen node id, checked to be in 1..=127.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]

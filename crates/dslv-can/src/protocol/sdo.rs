@@ -3,16 +3,16 @@
 
 use std::time::Duration;
 
-use crate::error::{CanError, SdoAbortCode};
+use crate::error::{CanError, SdoAbortCode, SdoError};
 use crate::protocol::canopen::{SdoReply, SdoRequest};
 use crate::protocol::frame::{Frame, NodeId};
 
 /// Largest segmented upload accepted, in bytes (device names and similar strings).
-pub const MAX_UPLOAD: usize = 1024;
+pub(crate) const MAX_UPLOAD: usize = 1024;
 
 /// One SDO operation.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum SdoOp {
+pub(crate) enum SdoOp {
     /// Read an object (expedited or segmented, as the server chooses).
     Read {
         /// Object index.
@@ -35,7 +35,7 @@ pub enum SdoOp {
 
 impl SdoOp {
     /// Write a U8/I8.
-    pub fn write_u8(index: u16, subindex: u8, v: u8) -> Self {
+    pub(crate) fn write_u8(index: u16, subindex: u8, v: u8) -> Self {
         Self::Write {
             index,
             subindex,
@@ -45,7 +45,7 @@ impl SdoOp {
     }
 
     /// Write a U16/I16.
-    pub fn write_u16(index: u16, subindex: u8, v: u16) -> Self {
+    pub(crate) fn write_u16(index: u16, subindex: u8, v: u16) -> Self {
         let b = v.to_le_bytes();
         Self::Write {
             index,
@@ -56,7 +56,7 @@ impl SdoOp {
     }
 
     /// Write a U32/I32.
-    pub fn write_u32(index: u16, subindex: u8, v: u32) -> Self {
+    pub(crate) fn write_u32(index: u16, subindex: u8, v: u32) -> Self {
         Self::Write {
             index,
             subindex,
@@ -66,12 +66,12 @@ impl SdoOp {
     }
 
     /// Read an object.
-    pub fn read(index: u16, subindex: u8) -> Self {
+    pub(crate) fn read(index: u16, subindex: u8) -> Self {
         Self::Read { index, subindex }
     }
 
     /// The object addressed.
-    pub fn object(&self) -> (u16, u8) {
+    pub(crate) fn object(&self) -> (u16, u8) {
         match *self {
             Self::Read { index, subindex }
             | Self::Write {
@@ -83,16 +83,16 @@ impl SdoOp {
 
 /// A finished SDO operation.
 #[derive(Clone, Debug, PartialEq, Eq)]
-pub struct SdoDone {
+pub(crate) struct SdoDone {
     /// The operation.
-    pub op: SdoOp,
+    pub(crate) op: SdoOp,
     /// The bytes read (empty for a write).
-    pub data: Vec<u8>,
+    pub(crate) data: Vec<u8>,
 }
 
 impl SdoDone {
     /// The bytes read as a little-endian unsigned number (up to 4 bytes).
-    pub fn as_u32(&self) -> u32 {
+    pub(crate) fn as_u32(&self) -> u32 {
         let mut b = [0u8; 4];
         let n = self.data.len().min(4);
         b[..n].copy_from_slice(&self.data[..n]);
@@ -100,7 +100,7 @@ impl SdoDone {
     }
 
     /// The bytes read as text (lossy UTF-8, trailing NULs removed).
-    pub fn as_text(&self) -> String {
+    pub(crate) fn as_text(&self) -> String {
         String::from_utf8_lossy(&self.data)
             .trim_end_matches('\0')
             .to_string()
@@ -109,11 +109,11 @@ impl SdoDone {
 
 /// What handling a reply or the passage of time produced.
 #[derive(Debug, Default)]
-pub struct SdoStep {
+pub(crate) struct SdoStep {
     /// A frame to send (next segment request, or an abort).
-    pub send: Option<Frame>,
+    pub(crate) send: Option<Frame>,
     /// The operation finished, successfully or not.
-    pub done: Option<Result<SdoDone, CanError>>,
+    pub(crate) done: Option<Result<SdoDone, CanError>>,
 }
 
 #[derive(Debug)]
@@ -132,7 +132,7 @@ struct Segmented {
 
 /// The SDO client for one node.
 #[derive(Debug)]
-pub struct SdoClient {
+pub(crate) struct SdoClient {
     node: NodeId,
     timeout: Duration,
     pending: Option<Pending>,
@@ -140,7 +140,7 @@ pub struct SdoClient {
 
 impl SdoClient {
     /// A client for `node` with reply timeout `timeout`.
-    pub fn new(node: NodeId, timeout: Duration) -> Self {
+    pub(crate) fn new(node: NodeId, timeout: Duration) -> Self {
         Self {
             node,
             timeout,
@@ -148,21 +148,16 @@ impl SdoClient {
         }
     }
 
-    /// The server node.
-    pub fn node(&self) -> NodeId {
-        self.node
-    }
-
     /// True while a request is outstanding.
-    pub fn is_busy(&self) -> bool {
+    pub(crate) fn is_busy(&self) -> bool {
         self.pending.is_some()
     }
 
     /// Start `op` at time `now`; returns the request frame. Errors with
-    /// [`CanError::SdoBusy`] while another request to this node is outstanding.
-    pub fn start(&mut self, now: Duration, op: SdoOp) -> Result<Frame, CanError> {
+    /// [`SdoError::Busy`] while another request to this node is outstanding.
+    pub(crate) fn start(&mut self, now: Duration, op: SdoOp) -> Result<Frame, CanError> {
         if self.pending.is_some() {
-            return Err(CanError::SdoBusy(self.node));
+            return Err(CanError::Sdo(SdoError::Busy(self.node)));
         }
         let req = match op {
             SdoOp::Read { index, subindex } => SdoRequest::Upload { index, subindex },
@@ -173,12 +168,12 @@ impl SdoClient {
                 size,
             } => {
                 if !(1..=4).contains(&size) {
-                    return Err(CanError::SdoProtocol {
+                    return Err(CanError::Sdo(SdoError::Protocol {
                         node: self.node,
                         index,
                         subindex,
                         reason: format!("expedited write of {size} bytes"),
-                    });
+                    }));
                 }
                 SdoRequest::Download {
                     index,
@@ -211,18 +206,18 @@ impl SdoClient {
         self.pending = None;
         SdoStep {
             send: Some(self.abort_frame(&op, SdoAbortCode::UNKNOWN_COMMAND)),
-            done: Some(Err(CanError::SdoProtocol {
+            done: Some(Err(CanError::Sdo(SdoError::Protocol {
                 node: self.node,
                 index,
                 subindex,
                 reason,
-            })),
+            }))),
         }
     }
 
     /// Handle a reply from the server at time `now`. Replies when nothing is
     /// outstanding are ignored (a late reply after a timeout).
-    pub fn on_reply(&mut self, now: Duration, reply: &SdoReply) -> SdoStep {
+    pub(crate) fn on_reply(&mut self, now: Duration, reply: &SdoReply) -> SdoStep {
         let Some(p) = self.pending.as_mut() else {
             return SdoStep::default();
         };
@@ -234,12 +229,12 @@ impl SdoClient {
                 self.pending = None;
                 SdoStep {
                     send: None,
-                    done: Some(Err(CanError::SdoAbort {
+                    done: Some(Err(CanError::Sdo(SdoError::Abort {
                         node: self.node,
                         index,
                         subindex,
                         code,
-                    })),
+                    }))),
                 }
             }
             (
@@ -313,12 +308,12 @@ impl SdoClient {
                     self.pending = None;
                     return SdoStep {
                         send: Some(self.abort_frame(&op, SdoAbortCode::TOGGLE)),
-                        done: Some(Err(CanError::SdoProtocol {
+                        done: Some(Err(CanError::Sdo(SdoError::Protocol {
                             node: self.node,
                             index,
                             subindex,
                             reason: "toggle bit not alternated".into(),
-                        })),
+                        }))),
                     };
                 }
                 seg.data.extend_from_slice(&data[..usize::from(len.min(7))]);
@@ -354,8 +349,8 @@ impl SdoClient {
     }
 
     /// Check the timeout at time `now`: when the reply is overdue, returns the abort
-    /// frame (0x05040000) to send and [`CanError::SdoTimeout`].
-    pub fn poll(&mut self, now: Duration) -> SdoStep {
+    /// frame (0x05040000) to send and [`SdoError::Timeout`].
+    pub(crate) fn poll(&mut self, now: Duration) -> SdoStep {
         match &self.pending {
             Some(p) if now >= p.deadline => {
                 let op = p.op;
@@ -363,12 +358,12 @@ impl SdoClient {
                 self.pending = None;
                 SdoStep {
                     send: Some(self.abort_frame(&op, SdoAbortCode::TIMEOUT)),
-                    done: Some(Err(CanError::SdoTimeout {
+                    done: Some(Err(CanError::Sdo(SdoError::Timeout {
                         node: self.node,
                         index,
                         subindex,
                         timeout: self.timeout,
-                    })),
+                    }))),
                 }
             }
             _ => SdoStep::default(),
@@ -376,7 +371,7 @@ impl SdoClient {
     }
 
     /// The time by which the outstanding request must be answered.
-    pub fn deadline(&self) -> Option<Duration> {
+    pub(crate) fn deadline(&self) -> Option<Duration> {
         self.pending.as_ref().map(|p| p.deadline)
     }
 }
@@ -415,7 +410,7 @@ mod tests {
         c.start(Duration::ZERO, SdoOp::read(0x1000, 0)).unwrap();
         assert!(matches!(
             c.start(Duration::ZERO, SdoOp::read(0x1001, 0)),
-            Err(CanError::SdoBusy(_))
+            Err(CanError::Sdo(SdoError::Busy(_)))
         ));
     }
 
@@ -429,7 +424,7 @@ mod tests {
         assert_eq!(step.send.unwrap().to_candump(), "605#8040600000000405");
         assert!(matches!(
             step.done,
-            Some(Err(CanError::SdoTimeout { index: 0x6040, .. }))
+            Some(Err(CanError::Sdo(SdoError::Timeout { index: 0x6040, .. })))
         ));
         assert!(!c.is_busy());
         // A late reply after the timeout is ignored.
@@ -457,7 +452,7 @@ mod tests {
             },
         );
         match step.done {
-            Some(Err(CanError::SdoAbort { code, .. })) => {
+            Some(Err(CanError::Sdo(SdoError::Abort { code, .. }))) => {
                 assert_eq!(code, SdoAbortCode::READ_ONLY);
                 assert_eq!(code.meaning(), "attempt to write a read-only object");
             }
@@ -477,7 +472,10 @@ mod tests {
                 subindex: 0,
             },
         );
-        assert!(matches!(step.done, Some(Err(CanError::SdoProtocol { .. }))));
+        assert!(matches!(
+            step.done,
+            Some(Err(CanError::Sdo(SdoError::Protocol { .. })))
+        ));
         assert_eq!(step.send.unwrap().data()[0], 0x80);
     }
 
@@ -535,7 +533,10 @@ mod tests {
                 last: false,
             },
         );
-        assert!(matches!(s.done, Some(Err(CanError::SdoProtocol { .. }))));
+        assert!(matches!(
+            s.done,
+            Some(Err(CanError::Sdo(SdoError::Protocol { .. })))
+        ));
         assert_eq!(&s.send.unwrap().data()[4..8], &0x0503_0000u32.to_le_bytes());
     }
 }

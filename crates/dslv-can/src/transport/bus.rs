@@ -6,7 +6,7 @@ use std::sync::{Arc, Mutex, MutexGuard};
 
 use tokio::sync::Notify;
 
-use crate::error::CanError;
+use crate::error::{CanError, TransportError};
 use crate::protocol::frame::{CAN_ERR_BUSOFF, CAN_ERR_RESTARTED, Frame, FrameKind};
 
 /// A receive filter: a frame passes when `frame.id & mask == id & mask` (SocketCAN's
@@ -48,7 +48,7 @@ pub struct BusStats {
 /// endpoint whose filters accept it (not by the sender itself, like a SocketCAN socket
 /// without `CAN_RAW_RECV_OWN_MSGS`); error frames (bus-off, restarted) reach every
 /// endpoint; the receive queue is bounded and overruns are counted, not fatal; while the
-/// controller is bus-off, `send` fails with [`CanError::BusOff`].
+/// controller is bus-off, `send` fails with [`TransportError::BusOff`].
 pub trait CanBus: Send {
     /// The interface name used in traffic logs (`vcan0`, `loopback`).
     fn name(&self) -> &str;
@@ -73,7 +73,7 @@ pub trait CanBus: Send {
 }
 
 /// Default receive queue length of a loopback endpoint, in frames.
-pub const LOOPBACK_QUEUE: usize = 4096;
+pub(crate) const LOOPBACK_QUEUE: usize = 4096;
 
 struct Endpoint {
     id: usize,
@@ -227,7 +227,7 @@ impl CanBus for LoopbackBus {
     fn send(&mut self, frame: &Frame) -> Result<(), CanError> {
         let mut hub = self.hub.lock();
         if hub.bus_off {
-            return Err(CanError::BusOff);
+            return Err(CanError::Transport(TransportError::BusOff));
         }
         if let Some(ep) = hub.endpoints.iter_mut().find(|e| e.id == self.id) {
             ep.stats.sent += 1;
@@ -247,7 +247,7 @@ impl CanBus for LoopbackBus {
             }
             f
         })
-        .ok_or(CanError::BusClosed)
+        .ok_or(CanError::Transport(TransportError::Closed))
     }
 
     async fn recv(&mut self) -> Result<Frame, CanError> {
@@ -262,7 +262,7 @@ impl CanBus for LoopbackBus {
 
     fn set_filters(&mut self, filters: &[Filter]) -> Result<(), CanError> {
         self.with_endpoint(|ep| ep.filters = filters.to_vec())
-            .ok_or(CanError::BusClosed)
+            .ok_or(CanError::Transport(TransportError::Closed))
     }
 
     fn restart(&mut self) -> Result<(), CanError> {
@@ -300,7 +300,9 @@ impl BusSpec {
             {
                 Ok(Self::SocketCan(iface.to_string()))
             }
-            _ => Err(CanError::InvalidBusSpec(text.to_string())),
+            _ => Err(CanError::Transport(TransportError::InvalidBusSpec(
+                text.to_string(),
+            ))),
         }
     }
 }
@@ -356,7 +358,10 @@ mod tests {
         let mut a = hub.endpoint();
         let mut b = hub.endpoint();
         hub.inject_bus_off();
-        assert!(matches!(a.send(&f(0x100)), Err(CanError::BusOff)));
+        assert!(matches!(
+            a.send(&f(0x100)),
+            Err(CanError::Transport(TransportError::BusOff))
+        ));
         a.restart().unwrap();
         assert!(b.try_recv().unwrap().unwrap().is_bus_off());
         assert!(b.try_recv().unwrap().unwrap().is_restarted());

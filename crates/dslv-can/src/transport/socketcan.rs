@@ -12,7 +12,7 @@ use socketcan::{
 use tokio::sync::mpsc;
 use tokio::task::JoinHandle;
 
-use crate::error::CanError;
+use crate::error::{CanError, TransportError};
 use crate::protocol::frame::{Frame, FrameKind};
 use crate::transport::bus::{BusStats, CanBus, Filter};
 
@@ -28,7 +28,7 @@ const RX_QUEUE: usize = 4096;
 /// Exponential back-off for `ENOBUFS`: 100 µs doubling to 12.8 ms, 12 attempts
 /// (about 50 ms in all) before the write is reported as failed.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub struct Backoff {
+pub(crate) struct Backoff {
     /// First wait.
     pub first: Duration,
     /// Longest single wait.
@@ -116,9 +116,11 @@ fn from_socketcan(f: &CanFrame) -> Option<Frame> {
 impl SocketCanBus {
     /// Open `iface` (for example `can0` or `vcan0`) with the given kernel filters.
     pub fn open(iface: &str, filters: &[Filter]) -> Result<Self, CanError> {
-        let io_err = |source| CanError::Io {
-            iface: iface.to_string(),
-            source,
+        let io_err = |source| {
+            CanError::Transport(TransportError::Io {
+                iface: iface.to_string(),
+                source,
+            })
         };
         let socket = socketcan::tokio::CanSocket::open(iface).map_err(io_err)?;
         socket.set_error_filter_accept_all().map_err(io_err)?;
@@ -201,18 +203,20 @@ async fn write_loop(
                         tokio::time::sleep(d).await;
                     }
                     None => {
-                        break Err(CanError::TxBufferFull {
+                        break Err(CanError::Transport(TransportError::TxBufferFull {
                             iface: iface.clone(),
                             attempts: backoff.attempts,
-                        });
+                        }));
                     }
                 },
-                Err(e) if e.raw_os_error() == Some(ENETDOWN) => break Err(CanError::BusOff),
+                Err(e) if e.raw_os_error() == Some(ENETDOWN) => {
+                    break Err(CanError::Transport(TransportError::BusOff));
+                }
                 Err(source) => {
-                    break Err(CanError::Io {
+                    break Err(CanError::Transport(TransportError::Io {
                         iface: iface.clone(),
                         source,
-                    });
+                    }));
                 }
             }
         };
@@ -252,11 +256,13 @@ impl CanBus for SocketCanBus {
             return Err(e);
         }
         self.tx.try_send(*frame).map_err(|e| match e {
-            mpsc::error::TrySendError::Full(_) => CanError::TxBufferFull {
-                iface: self.iface.clone(),
-                attempts: 1,
-            },
-            mpsc::error::TrySendError::Closed(_) => CanError::BusClosed,
+            mpsc::error::TrySendError::Full(_) => {
+                CanError::Transport(TransportError::TxBufferFull {
+                    iface: self.iface.clone(),
+                    attempts: 1,
+                })
+            }
+            mpsc::error::TrySendError::Closed(_) => CanError::Transport(TransportError::Closed),
         })?;
         self.counters.queued.fetch_add(1, Ordering::Relaxed);
         Ok(())
@@ -268,12 +274,14 @@ impl CanBus for SocketCanBus {
                 self.counters.received.fetch_add(1, Ordering::Relaxed);
                 Ok(Some(f))
             }
-            Ok(Err(source)) => Err(CanError::Io {
+            Ok(Err(source)) => Err(CanError::Transport(TransportError::Io {
                 iface: self.iface.clone(),
                 source,
-            }),
+            })),
             Err(mpsc::error::TryRecvError::Empty) => Ok(None),
-            Err(mpsc::error::TryRecvError::Disconnected) => Err(CanError::BusClosed),
+            Err(mpsc::error::TryRecvError::Disconnected) => {
+                Err(CanError::Transport(TransportError::Closed))
+            }
         }
     }
 
@@ -283,11 +291,11 @@ impl CanBus for SocketCanBus {
                 self.counters.received.fetch_add(1, Ordering::Relaxed);
                 Ok(f)
             }
-            Some(Err(source)) => Err(CanError::Io {
+            Some(Err(source)) => Err(CanError::Transport(TransportError::Io {
                 iface: self.iface.clone(),
                 source,
-            }),
-            None => Err(CanError::BusClosed),
+            })),
+            None => Err(CanError::Transport(TransportError::Closed)),
         }
     }
 
@@ -296,22 +304,26 @@ impl CanBus for SocketCanBus {
             .iter()
             .map(|f| CanFilter::new(f.id, f.mask))
             .collect();
-        self.socket
-            .set_filters(&kernel)
-            .map_err(|source| CanError::Io {
+        self.socket.set_filters(&kernel).map_err(|source| {
+            CanError::Transport(TransportError::Io {
                 iface: self.iface.clone(),
                 source,
             })
+        })
     }
 
     fn restart(&mut self) -> Result<(), CanError> {
-        let nl = socketcan::CanInterface::open(&self.iface).map_err(|e| CanError::Io {
-            iface: self.iface.clone(),
-            source: io::Error::other(e.to_string()),
+        let nl = socketcan::CanInterface::open(&self.iface).map_err(|e| {
+            CanError::Transport(TransportError::Io {
+                iface: self.iface.clone(),
+                source: io::Error::other(e.to_string()),
+            })
         })?;
-        nl.restart().map_err(|e| CanError::Io {
-            iface: self.iface.clone(),
-            source: io::Error::other(format!("restart after bus-off: {e}")),
+        nl.restart().map_err(|e| {
+            CanError::Transport(TransportError::Io {
+                iface: self.iface.clone(),
+                source: io::Error::other(format!("restart after bus-off: {e}")),
+            })
         })
     }
 
@@ -369,6 +381,9 @@ mod tests {
     #[tokio::test]
     async fn opening_a_missing_interface_is_a_typed_error() {
         let r = SocketCanBus::open("dslvnone0", &[Filter::ALL]);
-        assert!(matches!(r, Err(CanError::Io { .. })));
+        assert!(matches!(
+            r,
+            Err(CanError::Transport(TransportError::Io { .. }))
+        ));
     }
 }
