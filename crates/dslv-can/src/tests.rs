@@ -1411,6 +1411,16 @@ fn velocity_drives_stop_their_belts_when_the_gateway_disappears() {
     assert!(rig.emu.reading().right.speed.0.abs() < 1e-3);
 }
 
+/// Whether a line of the stop log starts with `prefix`.
+fn logged(report: &DriveReport, prefix: &str) -> bool {
+    report.stop_log.iter().any(|l| l.starts_with(prefix))
+}
+
+/// Asserts that a line of the stop log starts with `prefix`.
+fn assert_logged(report: &DriveReport, prefix: &str) {
+    assert!(logged(report, prefix), "{prefix}: {:?}", report.stop_log);
+}
+
 /// The controlword of every RPDO1 the gateway sent to `node`, in order.
 fn controlwords(rig: &Rig, node: u32) -> Vec<u16> {
     rig.sent_by_gateway
@@ -1458,14 +1468,7 @@ fn the_stop_waits_for_the_quick_stop_ramp_before_disabling() {
             "drive {node}: disable voltage cut the ramp ({:?})",
             report.stop_log
         );
-        assert!(
-            report
-                .stop_log
-                .iter()
-                .any(|l| l.starts_with(&format!("drive {node}: quick-stop ramp ended"))),
-            "{:?}",
-            report.stop_log
-        );
+        assert_logged(&report, &format!("drive {node}: quick-stop ramp ended"));
         let cws = controlwords(&rig, node);
         let qs = cws
             .iter()
@@ -1490,14 +1493,7 @@ fn a_stop_whose_ramp_outlasts_the_step_timeout_says_so_and_disables() {
     let now = rig.now;
     rig.gw.stop(now, StopReason::Shutdown);
     let report = rig.run_until_done(Duration::from_secs(2));
-    assert!(
-        report
-            .stop_log
-            .iter()
-            .any(|l| l.starts_with("drive 2: quick-stop ramp NOT ended within 100 ms")),
-        "{:?}",
-        report.stop_log
-    );
+    assert_logged(&report, "drive 2: quick-stop ramp NOT ended within 100 ms");
     rig.assert_safe_state(&report);
 }
 
@@ -1505,30 +1501,9 @@ fn a_stop_whose_ramp_outlasts_the_step_timeout_says_so_and_disables() {
 fn a_faulted_drive_is_not_reported_as_quick_stopped() {
     let mut rig = Rig::new(&cfg(), &["drive-fault:left@0.2"], None);
     let report = rig.run_until_done(Duration::from_secs(3));
-    assert!(
-        report
-            .stop_log
-            .iter()
-            .any(|l| l.starts_with("drive 1: no quick stop: the drive is in fault")),
-        "{:?}",
-        report.stop_log
-    );
-    assert!(
-        !report
-            .stop_log
-            .iter()
-            .any(|l| l.starts_with("drive 1: quick stop confirmed")),
-        "{:?}",
-        report.stop_log
-    );
-    assert!(
-        report
-            .stop_log
-            .iter()
-            .any(|l| l.starts_with("drive 2: quick stop confirmed")),
-        "{:?}",
-        report.stop_log
-    );
+    assert_logged(&report, "drive 1: no quick stop: the drive is in fault");
+    assert!(!logged(&report, "drive 1: quick stop confirmed"), "{:?}", report.stop_log);
+    assert_logged(&report, "drive 2: quick stop confirmed");
     rig.assert_safe_state(&report);
 }
 
@@ -1735,14 +1710,7 @@ fn a_drive_that_leaves_nmt_operational_is_started_again_and_stopped() {
             "emcy {emcy}: {:?}",
             report.stop_log
         );
-        assert!(
-            report
-                .stop_log
-                .iter()
-                .any(|l| l.starts_with("drive 2: disabled (switch on disabled")),
-            "emcy {emcy}: {:?}",
-            report.stop_log
-        );
+        assert_logged(&report, "drive 2: disabled (switch on disabled");
         rig.assert_safe_state(&report);
     }
 }

@@ -1750,13 +1750,7 @@ impl Gateway {
                 self.send_commands();
             }
             StopStep::Farewell => {
-                if self
-                    .drives
-                    .iter()
-                    .all(|d| d.farewell_next >= d.farewell.len())
-                {
-                    self.finish(now);
-                }
+                self.finish_after_farewell(now);
             }
         }
     }
@@ -1789,13 +1783,7 @@ impl Gateway {
             }
             self.next_farewell(now, i);
         }
-        if self
-            .drives
-            .iter()
-            .all(|d| d.farewell_next >= d.farewell.len())
-        {
-            self.finish(now);
-        }
+        self.finish_after_farewell(now);
     }
 
     fn next_farewell(&mut self, now: Duration, i: usize) {
@@ -1847,6 +1835,11 @@ impl Gateway {
         d.stop_confirmed.push(line);
         d.farewell_next += 1;
         self.next_farewell(now, i);
+        self.finish_after_farewell(now);
+    }
+
+    /// Ends the stop once every drive's stop-step SDO requests are done.
+    fn finish_after_farewell(&mut self, now: Duration) {
         if self
             .drives
             .iter()
