@@ -1502,7 +1502,11 @@ fn a_faulted_drive_is_not_reported_as_quick_stopped() {
     let mut rig = Rig::new(&cfg(), &["drive-fault:left@0.2"], None);
     let report = rig.run_until_done(Duration::from_secs(3));
     assert_logged(&report, "drive 1: no quick stop: the drive is in fault");
-    assert!(!logged(&report, "drive 1: quick stop confirmed"), "{:?}", report.stop_log);
+    assert!(
+        !logged(&report, "drive 1: quick stop confirmed"),
+        "{:?}",
+        report.stop_log
+    );
     assert_logged(&report, "drive 2: quick stop confirmed");
     rig.assert_safe_state(&report);
 }
