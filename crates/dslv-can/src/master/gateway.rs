@@ -484,6 +484,42 @@ pub struct GatewayIo {
     pub restart_bus: bool,
 }
 
+/// The navigation node as the gateway sees it: its id, configuration (the 0x1017
+/// heartbeat write), heartbeat watch and the TPDOs of the current cycle.
+struct NavLink {
+    /// `None`: dead reckoning, no navigation node.
+    node: Option<NodeId>,
+    booted: bool,
+    /// SDO client for the heartbeat configuration (0x1017).
+    sdo: Option<SdoClient>,
+    configured: bool,
+    /// When the heartbeat watch started (its 0x1017 was written).
+    watch_from: Option<Duration>,
+    last_heartbeat: Option<Duration>,
+    raw: NavRaw,
+    /// How many of each navigation TPDO (1..3) arrived since the last SYNC.
+    count: [u8; 3],
+    /// When all three TPDOs of a cycle had arrived (for the staleness watch).
+    time: Option<Duration>,
+}
+
+/// What the run counts for its report: cycles = samples + missed; clamped cycles had a
+/// command limited.
+#[derive(Clone, Copy, Debug, Default)]
+struct RunCounts {
+    cycles: u64,
+    samples: u64,
+    clamped: u64,
+    missed: u64,
+}
+
+/// The stop in progress: why, which step, since when.
+struct StopState {
+    reason: Option<StopReason>,
+    step: StopStep,
+    since: Duration,
+}
+
 /// The CANopen master for the two track drives (and the navigation node).
 pub struct Gateway {
     cfg: GatewayConfig,
@@ -491,37 +527,21 @@ pub struct Gateway {
     profile: Box<dyn DriveProfile>,
     duration: Option<Seconds>,
     drives: [Drive; 2],
-    nav: Option<NodeId>,
-    nav_booted: bool,
-    /// SDO client for the navigation node's heartbeat configuration (0x1017).
-    nav_sdo: Option<SdoClient>,
-    nav_configured: bool,
-    /// When the navigation heartbeat watch started (its 0x1017 was written).
-    nav_watch_from: Option<Duration>,
-    nav_last_heartbeat: Option<Duration>,
+    nav: NavLink,
     last_bootup: Duration,
-    nav_raw: NavRaw,
-    /// How many of each navigation TPDO (1..3) arrived since the last SYNC.
-    nav_count: [u8; 3],
-    nav_time: Option<Duration>,
     phase: Phase,
     phase_since: Duration,
     started: bool,
     next_cycle: Duration,
     next_heartbeat: Duration,
     run_start: Duration,
-    cycles: u64,
-    samples: u64,
-    clamped: u64,
-    missed: u64,
+    counts: RunCounts,
     /// The sample of the last SYNC: its time and, in torque mode, the forces sent (in
     /// velocity mode the forces come from the torque actual of that SYNC's feedback).
     pending_sample: Option<(Seconds, Option<DriveForces>)>,
     estimate: VehicleState,
     last_estimate_t: Option<Seconds>,
-    stop_reason: Option<StopReason>,
-    stop_step: StopStep,
-    stop_step_since: Duration,
+    halt: StopState,
     bus_off_since: Option<Duration>,
     restart_requested: bool,
     out: Vec<Frame>,
@@ -569,32 +589,33 @@ impl Gateway {
             profile,
             duration,
             drives,
-            nav: cfg.navigation(),
-            nav_booted: false,
-            nav_sdo: None,
-            nav_configured: cfg.navigation().is_none() || cfg.timing.navigation_heartbeat_ms == 0,
-            nav_watch_from: None,
-            nav_last_heartbeat: None,
+            nav: NavLink {
+                node: cfg.navigation(),
+                booted: false,
+                sdo: None,
+                configured: cfg.navigation().is_none() || cfg.timing.navigation_heartbeat_ms == 0,
+                watch_from: None,
+                last_heartbeat: None,
+                raw: NavRaw::default(),
+                count: [0; 3],
+                time: None,
+            },
             last_bootup: Duration::ZERO,
-            nav_raw: NavRaw::default(),
-            nav_count: [0; 3],
-            nav_time: None,
             phase: Phase::Boot,
             phase_since: Duration::ZERO,
             started: false,
             next_cycle: Duration::ZERO,
             next_heartbeat: Duration::ZERO,
             run_start: Duration::ZERO,
-            cycles: 0,
-            samples: 0,
-            clamped: 0,
-            missed: 0,
+            counts: RunCounts::default(),
             pending_sample: None,
             estimate: VehicleState::default(),
             last_estimate_t: None,
-            stop_reason: None,
-            stop_step: StopStep::ZeroTarget,
-            stop_step_since: Duration::ZERO,
+            halt: StopState {
+                reason: None,
+                step: StopStep::ZeroTarget,
+                since: Duration::ZERO,
+            },
             bus_off_since: None,
             restart_requested: false,
             out: Vec::new(),
@@ -616,7 +637,7 @@ impl Gateway {
             .iter()
             .map(|d| u32::from(d.node.get()))
             .collect();
-        if let Some(n) = self.nav {
+        if let Some(n) = self.nav.node {
             nodes.push(u32::from(n.get()));
         }
         let mut f = Vec::new();
@@ -643,7 +664,7 @@ impl Gateway {
 
     /// Where the pose comes from.
     pub fn pose_source(&self) -> PoseSource {
-        if self.nav.is_some() {
+        if self.nav.node.is_some() {
             PoseSource::Navigation
         } else {
             PoseSource::DeadReckoning
@@ -685,7 +706,7 @@ impl Gateway {
                 t = t.min(dl);
             }
         }
-        if let Some(dl) = self.nav_sdo.as_ref().and_then(SdoClient::deadline) {
+        if let Some(dl) = self.nav.sdo.as_ref().and_then(SdoClient::deadline) {
             t = t.min(dl);
         }
         t
@@ -693,21 +714,21 @@ impl Gateway {
 
     /// Request a stop (Ctrl-C, an outside error). Idempotent; the first reason wins.
     pub fn stop(&mut self, now: Duration, reason: StopReason) {
-        if self.stop_reason.is_some() || self.phase == Phase::Done {
+        if self.halt.reason.is_some() || self.phase == Phase::Done {
             return;
         }
         tracing::warn!("stopping: {reason}");
         self.emit_pending_sample();
         let enabled = matches!(self.phase, Phase::Enable | Phase::Run);
-        self.stop_reason = Some(reason);
+        self.halt.reason = Some(reason);
         self.phase = Phase::Stopping;
         self.phase_since = now;
-        self.stop_step = if enabled {
+        self.halt.step = if enabled {
             StopStep::ZeroTarget
         } else {
             StopStep::Disable
         };
-        self.stop_step_since = now;
+        self.halt.since = now;
         for d in &mut self.drives {
             d.sequencer.set_goal(Goal::Disable);
         }
@@ -763,7 +784,7 @@ impl Gateway {
                     self.drives
                         .iter()
                         .any(|d| id & 0x7F == u32::from(d.node.get()))
-                        || self.nav.is_some_and(|n| id & 0x7F == u32::from(n.get()))
+                        || self.nav.node.is_some_and(|n| id & 0x7F == u32::from(n.get()))
                 };
                 if ours(frame.id()) && matches!(self.phase, Phase::Enable | Phase::Run) {
                     self.stop(now, StopReason::Error(e.to_string()));
@@ -781,8 +802,8 @@ impl Gateway {
                 if let Some(i) = self.drive_index(node) {
                     let step = self.drives[i].sdo.on_reply(now, &reply);
                     self.on_sdo_step(now, i, step);
-                } else if Some(node) == self.nav
-                    && let Some(c) = self.nav_sdo.as_mut()
+                } else if Some(node) == self.nav.node
+                    && let Some(c) = self.nav.sdo.as_mut()
                 {
                     let step = c.on_reply(now, &reply);
                     self.on_nav_sdo_step(now, step);
@@ -814,7 +835,7 @@ impl Gateway {
                     .encode(),
                 );
             }
-            if let Some(n) = self.nav {
+            if let Some(n) = self.nav.node {
                 self.out.push(
                     Message::Nmt {
                         command: NmtCommand::ResetCommunication,
@@ -827,7 +848,7 @@ impl Gateway {
         if now >= self.next_heartbeat {
             let p = Duration::from_millis(u64::from(self.cfg.timing.gateway_heartbeat_ms));
             self.next_heartbeat = (self.next_heartbeat + p).max(now);
-            if self.phase != Phase::Stopping || self.stop_step != StopStep::Disable {
+            if self.phase != Phase::Stopping || self.halt.step != StopStep::Disable {
                 self.out.push(
                     Message::Heartbeat {
                         node: self.cfg.gateway(),
@@ -843,7 +864,7 @@ impl Gateway {
                 self.on_sdo_step(now, i, step);
             }
         }
-        if let Some(c) = self.nav_sdo.as_mut() {
+        if let Some(c) = self.nav.sdo.as_mut() {
             let step = c.poll(now);
             if step.done.is_some() || step.send.is_some() {
                 self.on_nav_sdo_step(now, step);
@@ -857,7 +878,7 @@ impl Gateway {
             Phase::Configure => {}
             Phase::Enable | Phase::Run => {
                 self.check_health(now);
-                if self.stop_reason.is_none() && now >= self.next_cycle {
+                if self.halt.reason.is_none() && now >= self.next_cycle {
                     self.advance_cycle(now);
                     if self.phase == Phase::Enable {
                         self.enable_cycle(now);

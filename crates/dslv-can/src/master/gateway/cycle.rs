@@ -5,14 +5,14 @@ use super::*;
 
 impl Gateway {
     pub(super) fn on_tpdo(&mut self, now: Duration, n: u8, node: NodeId, frame: &Frame) {
-        if Some(node) == self.nav {
-            match self.nav_raw.merge(n, frame) {
+        if Some(node) == self.nav.node {
+            match self.nav.raw.merge(n, frame) {
                 Ok(()) => {
-                    if let Some(c) = self.nav_count.get_mut(usize::from(n).wrapping_sub(1)) {
+                    if let Some(c) = self.nav.count.get_mut(usize::from(n).wrapping_sub(1)) {
                         *c = c.saturating_add(1);
                     }
-                    if self.nav_count.iter().all(|&c| c > 0) {
-                        self.nav_time = Some(now);
+                    if self.nav.count.iter().all(|&c| c > 0) {
+                        self.nav.time = Some(now);
                     }
                 }
                 Err(e) => self.stop(now, StopReason::Error(e.to_string())),
@@ -106,7 +106,7 @@ impl Gateway {
             self.phase = Phase::Run;
             self.phase_since = now;
             self.run_start = now;
-            self.nav_time = None;
+            self.nav.time = None;
             for d in &mut self.drives {
                 d.position_base = d.motion.map(|(m, _)| m.position);
                 d.position_acc = 0;
@@ -156,11 +156,11 @@ impl Gateway {
             };
             self.drives[i].tpdo_count = [0; 2];
         }
-        self.nav_count = [0; 3];
+        self.nav.count = [0; 3];
         if clamped {
-            self.clamped += 1;
+            self.counts.clamped += 1;
         }
-        self.cycles += 1;
+        self.counts.cycles += 1;
         self.pending_sample = Some((t, applied));
         self.send_commands();
     }
@@ -261,9 +261,9 @@ impl Gateway {
         // leaves old values, a second one (a late TPDO of the SYNC before, then this
         // SYNC's) would mix two instants in one sample.
         let fresh = self.drives.iter().all(|d| d.tpdo_count == [1, 1])
-            && (self.nav.is_none() || self.nav_count == [1; 3]);
+            && (self.nav.node.is_none() || self.nav.count == [1; 3]);
         if !fresh {
-            self.missed += 1;
+            self.counts.missed += 1;
             return;
         }
         // Velocity mode: the forces the drives' speed loops applied, from the torque
@@ -275,8 +275,8 @@ impl Gateway {
         let mut left = self.track(0);
         let mut right = self.track(1);
         let gauge = self.cfg.vehicle.track_gauge_m;
-        let state = if self.nav.is_some() {
-            let n = self.nav_raw;
+        let state = if self.nav.node.is_some() {
+            let n = self.nav.raw;
             let s = VehicleState {
                 x: Metres(f64::from(n.x) * 1e-4),
                 y: Metres(f64::from(n.y) * 1e-4),
@@ -312,7 +312,7 @@ impl Gateway {
         };
         self.estimate = state;
         self.last_estimate_t = Some(t);
-        self.samples += 1;
+        self.counts.samples += 1;
         self.out_samples.push(Sample {
             t,
             state,

@@ -21,12 +21,12 @@ impl Gateway {
     }
 
     pub(super) fn on_heartbeat(&mut self, now: Duration, node: NodeId, state: NmtState) {
-        if Some(node) == self.nav {
+        if Some(node) == self.nav.node {
             if state == NmtState::BootUp {
-                self.nav_booted = true;
+                self.nav.booted = true;
                 self.last_bootup = self.last_bootup.max(now);
             } else {
-                self.nav_last_heartbeat = Some(now);
+                self.nav.last_heartbeat = Some(now);
             }
             return;
         }
@@ -72,7 +72,7 @@ impl Gateway {
         self.drives[i].last_heartbeat = Some(now);
         self.drives[i].nmt = Some(state);
         if self.phase == Phase::Stopping
-            && matches!(self.stop_step, StopStep::ZeroTarget | StopStep::QuickStop)
+            && matches!(self.halt.step, StopStep::ZeroTarget | StopStep::QuickStop)
         {
             // It left operational during the stop (after an EMCY, say): its RPDOs matter.
             self.restart_for_stop(i);
@@ -187,14 +187,14 @@ impl Gateway {
         }
         let nav_hb_timeout =
             Duration::from_millis(u64::from(self.cfg.timing.navigation_heartbeat_timeout_ms));
-        if let Some(node) = self.nav
-            && let Some(t) = self.nav_last_heartbeat.or(self.nav_watch_from)
+        if let Some(node) = self.nav.node
+            && let Some(t) = self.nav.last_heartbeat.or(self.nav.watch_from)
             && now > t + nav_hb_timeout
         {
             // Without its navigation node the run stops rather than going on in dead
             // reckoning: the recording says where its pose comes from once, for the whole
             // file (docs/can.md, "Navigation node").
-            let never = self.nav_last_heartbeat.is_none();
+            let never = self.nav.last_heartbeat.is_none();
             self.stop(
                 now,
                 StopReason::NavigationHeartbeatLost {
@@ -204,10 +204,10 @@ impl Gateway {
             );
             return;
         }
-        if self.phase == Phase::Run && self.nav.is_some() {
-            let since = self.nav_time.unwrap_or(self.run_start).max(self.run_start);
+        if self.phase == Phase::Run && self.nav.node.is_some() {
+            let since = self.nav.time.unwrap_or(self.run_start).max(self.run_start);
             if now > since + fb_timeout {
-                let node = self.nav.unwrap_or(NodeId::MIN);
+                let node = self.nav.node.unwrap_or(NodeId::MIN);
                 self.stop(
                     now,
                     StopReason::StaleFeedback {
@@ -221,7 +221,7 @@ impl Gateway {
 
     pub(super) fn stop_cycle(&mut self, now: Duration) {
         let step_timeout = Duration::from_millis(u64::from(self.cfg.timing.stop_step_timeout_ms));
-        match self.stop_step {
+        match self.halt.step {
             StopStep::ZeroTarget => {
                 let what = match self.mode {
                     CommandMode::Torque => "zero torque",
@@ -233,15 +233,15 @@ impl Gateway {
                         .push(format!("drive {}: {what} sent", d.node));
                 }
                 self.send_commands();
-                self.stop_step = StopStep::QuickStop;
-                self.stop_step_since = now;
+                self.halt.step = StopStep::QuickStop;
+                self.halt.since = now;
             }
             StopStep::QuickStop => {
                 // Quick stop 0x0002 until each drive's ramp has ended: "disable voltage"
                 // in quick stop active is transition 12 (power stage off, the motor
                 // coasts), so it waits for switch on disabled (option codes 1–4) or
                 // standstill (5–8), bounded by the step timeout.
-                let since = self.stop_step_since;
+                let since = self.halt.since;
                 for d in &mut self.drives {
                     if d.quick_stop_over {
                         continue;
@@ -294,7 +294,7 @@ impl Gateway {
                     }
                 }
                 let all = self.drives.iter().all(|d| d.quick_stop_over);
-                if all || now >= self.stop_step_since + step_timeout {
+                if all || now >= self.halt.since + step_timeout {
                     for d in &mut self.drives {
                         if d.quick_stop_over {
                             continue;
@@ -314,8 +314,8 @@ impl Gateway {
                             )
                         });
                     }
-                    self.stop_step = StopStep::Disable;
-                    self.stop_step_since = now;
+                    self.halt.step = StopStep::Disable;
+                    self.halt.since = now;
                     for d in &mut self.drives {
                         d.command = Command::new(crate::protocol::cia402::CW_DISABLE_VOLTAGE);
                     }
@@ -336,7 +336,7 @@ impl Gateway {
                     )
                 };
                 let all = self.drives.iter().all(|d| done(d.state()));
-                if all || now >= self.stop_step_since + step_timeout {
+                if all || now >= self.halt.since + step_timeout {
                     for d in &mut self.drives {
                         let s = d.state();
                         let sw = d.status.map_or(0, |(s, _)| s.0);
@@ -368,9 +368,9 @@ impl Gateway {
     /// fault, and disarm its heartbeat consumer when it is off (so it does not trip after
     /// the gateway has gone). A drive still on keeps its watchdog armed.
     pub(super) fn start_farewell(&mut self, now: Duration) {
-        self.stop_step = StopStep::Farewell;
-        self.stop_step_since = now;
-        let fault_node = match self.stop_reason {
+        self.halt.step = StopStep::Farewell;
+        self.halt.since = now;
+        let fault_node = match self.halt.reason {
             Some(StopReason::DriveFaultStatus { node, .. }) => Some(node),
             _ => None,
         };
@@ -433,7 +433,7 @@ impl Gateway {
         let line = match (&done, d.farewell.get(d.farewell_next).map(SdoOp::object)) {
             (Ok(r), Some((0x603F, 0))) => {
                 let code = r.as_u32() as u16;
-                if let Some(StopReason::DriveFaultStatus { error_code, .. }) = &mut self.stop_reason
+                if let Some(StopReason::DriveFaultStatus { error_code, .. }) = &mut self.halt.reason
                 {
                     *error_code = Some(code);
                 }
@@ -465,7 +465,7 @@ impl Gateway {
 
     pub(super) fn finish(&mut self, _now: Duration) {
         let mut nodes: Vec<NodeId> = self.drives.iter().map(|d| d.node).collect();
-        nodes.extend(self.nav);
+        nodes.extend(self.nav.node);
         for n in &nodes {
             self.out.push(
                 Message::Nmt {
@@ -490,13 +490,14 @@ impl Gateway {
         self.phase = Phase::Done;
         self.report = Some(DriveReport {
             reason: self
-                .stop_reason
+                .halt
+                .reason
                 .take()
                 .unwrap_or(StopReason::Error("stopped without a reason".into())),
-            cycles: self.cycles,
-            samples: self.samples,
-            clamped_cycles: self.clamped,
-            missed_feedback: self.missed,
+            cycles: self.counts.cycles,
+            samples: self.counts.samples,
+            clamped_cycles: self.counts.clamped,
+            missed_feedback: self.counts.missed,
             pose: self.pose_source(),
             stop_log,
             device_names: self.drives.iter().map(|d| d.name.clone()).collect(),

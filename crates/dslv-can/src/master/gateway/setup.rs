@@ -12,9 +12,9 @@ impl Gateway {
             None => {}
             Some(Err(e)) => self.fail_setup(now, e),
             Some(Ok(_)) => {
-                self.nav_sdo = None;
-                self.nav_configured = true;
-                self.nav_watch_from = Some(now);
+                self.nav.sdo = None;
+                self.nav.configured = true;
+                self.nav.watch_from = Some(now);
                 if self.phase == Phase::Configure && self.drives.iter().all(|d| d.configured) {
                     self.start_drives(now);
                 }
@@ -48,7 +48,7 @@ impl Gateway {
                 // A configuration request answered after the stop began: nothing to do.
                 _ => {}
             }
-            if self.stop_step == StopStep::Farewell && !self.drives[i].farewell_pending {
+            if self.halt.step == StopStep::Farewell && !self.drives[i].farewell_pending {
                 self.next_farewell(now, i);
             }
             return;
@@ -136,7 +136,7 @@ impl Gateway {
         let d = &mut self.drives[i];
         if d.next_op >= d.script.len() {
             d.configured = true;
-            if self.drives.iter().all(|d| d.configured) && self.nav_configured {
+            if self.drives.iter().all(|d| d.configured) && self.nav.configured {
                 self.start_drives(now);
             }
             return;
@@ -160,7 +160,7 @@ impl Gateway {
                 .encode(),
             );
         }
-        if let Some(n) = self.nav {
+        if let Some(n) = self.nav.node {
             self.out.push(
                 Message::Nmt {
                     command: NmtCommand::Start,
@@ -181,13 +181,13 @@ impl Gateway {
 
     pub(super) fn poll_boot(&mut self, now: Duration) {
         let timeout = Duration::from_millis(u64::from(self.cfg.timing.boot_timeout_ms));
-        let nav_ok = self.nav.is_none() || self.nav_booted;
+        let nav_ok = self.nav.node.is_none() || self.nav.booted;
         if self.drives.iter().all(|d| d.booted) && nav_ok && now >= self.last_bootup + BOOT_SETTLE {
             tracing::info!("boot-up received; configuring over SDO");
             self.phase = Phase::Configure;
             self.phase_since = now;
             let nav_hb = self.cfg.timing.navigation_heartbeat_ms;
-            if let Some(n) = self.nav
+            if let Some(n) = self.nav.node
                 && nav_hb > 0
             {
                 // The navigation node's only configuration: its heartbeat producer.
@@ -199,7 +199,7 @@ impl Gateway {
                         return;
                     }
                 }
-                self.nav_sdo = Some(c);
+                self.nav.sdo = Some(c);
             }
             for i in 0..2 {
                 self.next_sdo(now, i);
@@ -212,7 +212,7 @@ impl Gateway {
                 .iter()
                 .find(|d| !d.booted)
                 .map(|d| d.node)
-                .or(self.nav)
+                .or(self.nav.node)
                 .unwrap_or(NodeId::MIN);
             self.fail_setup(now, CanError::NoBootUp { node, timeout });
         }
