@@ -8,7 +8,7 @@
 //! the emulated drives follow either through a [`Plant`] stepped by a
 //! [`TrackCommand`](dslv_types::TrackCommand).
 //!
-//! The protocol parts ([`Gateway`], [`VehicleEmulator`], [`SdoClient`]) are sans-I/O:
+//! The protocol parts ([`Gateway`], [`VehicleEmulator`]) are sans-I/O:
 //! frames and the current time go in, frames come out, so tests drive time explicitly.
 //! [`run_drive`] and [`run_emulator`] put them on a real bus in real time.
 //!

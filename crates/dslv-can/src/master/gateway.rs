@@ -784,7 +784,10 @@ impl Gateway {
                     self.drives
                         .iter()
                         .any(|d| id & 0x7F == u32::from(d.node.get()))
-                        || self.nav.node.is_some_and(|n| id & 0x7F == u32::from(n.get()))
+                        || self
+                            .nav
+                            .node
+                            .is_some_and(|n| id & 0x7F == u32::from(n.get()))
                 };
                 if ours(frame.id()) && matches!(self.phase, Phase::Enable | Phase::Run) {
                     self.stop(now, StopReason::Error(e.to_string()));

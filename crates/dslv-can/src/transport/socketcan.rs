@@ -60,7 +60,7 @@ impl Backoff {
 
 /// A SocketCAN interface. One reader task owns reception (concurrent readers of one
 /// socket would each see a disjoint subset of frames); one writer task owns
-/// transmission and retries `ENOBUFS` with [`Backoff`]. Error frames are enabled.
+/// transmission and retries `ENOBUFS` with exponential back-off. Error frames are enabled.
 /// Needs a running tokio runtime.
 pub struct SocketCanBus {
     iface: String,
