@@ -942,3 +942,88 @@ fn drives_quick_stop_on_their_own_when_the_gateway_dies() {
     }
     end(&mut rig);
 }
+
+/// Issue 13 over vcan: the set-up writes the quick stop option code (0x605A = 2), its
+/// deceleration (0x6085), the synchronous window (0x1007, three quarters of the cycle)
+/// and disables the unused TPDO3; the stop waits for each drive's quick-stop ramp to end
+/// (its statusword says switch on disabled before the gateway's disable voltage) and
+/// disarms the drives' heartbeat consumers (0x1016 sub 1 = 0) before NMT pre-operational.
+#[test]
+#[ignore = "needs a vcan interface: run scripts/vcan-tests"]
+fn the_stop_waits_for_the_quick_stop_ramp_and_disarms_the_watchdogs() {
+    let mut rig = Rig::start(
+        "the_stop_waits_for_the_quick_stop_ramp_and_disarms_the_watchdogs",
+        &[],
+    );
+    let mut drive = rig.drive(&["--left", "40", "--right", "60", "--duration", "3"]);
+    let (code, out) = rig.finish(&mut drive, Duration::from_secs(40));
+    assert_stop_reason(code, &out, 0, &["completed"]);
+    let frames = rig.frames();
+    end(&mut rig);
+    let start = frames
+        .iter()
+        .position(|(_, c)| matches!(c, Co::Nmt { cmd: NMT_START, .. }))
+        .expect("NMT start in the capture");
+    for node in [LEFT, RIGHT] {
+        let writes: Vec<_> = frames[..start]
+            .iter()
+            .filter_map(|(_, c)| sdo_write(c))
+            .filter(|(n, ..)| *n == node)
+            .collect();
+        for (index, sub, value) in [
+            (0x605A, 0, 2),
+            (0x6085, 0, 50_000),
+            (0x1007, 0, (CYCLE_US / 4 * 3) as u32),
+            (0x1802, 1, 0x8000_0380 + u32::from(node)),
+        ] {
+            assert!(
+                writes
+                    .iter()
+                    .any(|w| (w.1, w.2, w.3) == (index, sub, value)),
+                "drive {node}: {index:#06x}:{sub} = {value:#x} not written: {writes:x?}"
+            );
+        }
+        let cws = controlwords(&frames, node, start);
+        let quick = cws
+            .iter()
+            .find(|(_, c)| *c == CW_QUICK_STOP)
+            .map(|(i, _)| *i)
+            .unwrap_or_else(|| panic!("drive {node}: no quick stop: {cws:04x?}"));
+        let disable = cws
+            .iter()
+            .find(|(i, c)| *c == CW_DISABLE_VOLTAGE && *i > quick)
+            .map(|(i, _)| *i)
+            .unwrap_or_else(|| panic!("drive {node}: no disable voltage: {cws:04x?}"));
+        let off_by_itself = frames[quick..disable].iter().any(|(_, c)| {
+            matches!(c, Co::Tpdo1 { node: n, status, .. }
+                if *n == node && state(*status) == State::SwitchOnDisabled)
+        });
+        assert!(
+            off_by_itself,
+            "drive {node}: disable voltage before the drive ended its ramp\n{out}"
+        );
+        let disarm = frames[disable..]
+            .iter()
+            .position(|(_, c)| sdo_write(c) == Some((node, 0x1016, 1, 0)))
+            .map(|i| i + disable)
+            .unwrap_or_else(|| panic!("drive {node}: heartbeat consumer not disarmed\n{out}"));
+        let preop = frames[disable..].iter().position(|(_, c)| {
+            matches!(c, Co::Nmt { cmd: NMT_PRE_OPERATIONAL, node: n } if *n == node || *n == 0)
+        });
+        assert!(
+            preop.is_some_and(|p| p + disable > disarm),
+            "drive {node}: NMT pre-operational before the disarm"
+        );
+        // "ramp ended" when the gateway saw quick stop active first, else the drive was
+        // already off by itself at the first statusword after the quick stop.
+        let ended = |l: &str| {
+            l.starts_with(&format!("drive: stop: drive {node}: quick-stop ramp ended"))
+                || l.starts_with(&format!(
+                    "drive: stop: drive {node}: quick stop confirmed (switch on disabled"
+                ))
+        };
+        assert!(out.lines().any(ended), "drive {node}: ramp end\n{out}");
+        let disarmed = format!("drive: stop: drive {node}: heartbeat consumer 0x1016 disarmed");
+        assert!(out.lines().any(|l| l == disarmed), "{disarmed}\n{out}");
+    }
+}
