@@ -7,15 +7,16 @@ use std::process::ExitCode;
 use std::time::Duration;
 
 use anyhow::{Context, Result, bail};
+use clap::builder::{PossibleValue, PossibleValuesParser, TypedValueParser};
 use dslv_can::{
-    BeltSpeeds, BusSpec, CommandMode, DriveOptions, DriveProfile, DriveReport, ExprProfile,
-    ExprReading, GatewayConfig, LoopbackHub, Phase, Setpoint, SocketCanBus, StopReason,
+    BusSpec, DriveOptions, DriveProfile, DriveReport, GatewayConfig, LoopbackHub, Phase,
+    SocketCanBus, StopReason,
 };
-use dslv_sim::{Scenario, SimConfig};
-use dslv_types::{DriveExpr, Seconds, TrackCommand};
+use dslv_types::{CommandMode, DriveExpr, DriveProgram, DriveReading, Metres, Seconds};
 use indicatif::{ProgressBar, ProgressStyle};
 
 use crate::cli::files::{self, FilePlan};
+use crate::cli::{self, load_scenario, parse_expr};
 use crate::cmd::emulate;
 
 /// Exit code of a safety stop (heartbeat, fault, stale feedback, bus-off, run error).
@@ -30,12 +31,14 @@ pub struct Args {
     /// against the emulated vehicle in this process (no hardware needed).
     #[arg(long)]
     pub bus: String,
-    /// Gateway configuration (configs/can/vehicle.toml or prototype.toml). Default: the
-    /// built-in full-scale vehicle (the `prototype` scenario: the 2:1 prototype).
+    /// Gateway configuration (configs/can/vehicle.toml or configs/can/prototype.toml).
+    /// Default: the built-in full-scale vehicle, or the 2:1 prototype with --scenario
+    /// prototype.
     #[arg(long)]
     pub config: Option<PathBuf>,
-    /// A named drive scenario from dslv-sim: constant, variable or prototype.
-    #[arg(long, conflicts_with_all = ["left", "right"], required_unless_present_all = ["left", "right"])]
+    /// A drive scenario: constant, variable, prototype, or a scenario .toml file (as for
+    /// `dslv simulate`).
+    #[arg(long, conflicts_with_all = ["left", "right"], required_unless_present_any = ["left", "right"])]
     pub scenario: Option<String>,
     /// Left track drive as a RecurDyn expression, e.g. `STEP(Time,0,0,0.01,50)`, read by
     /// --unit.
@@ -50,8 +53,8 @@ pub struct Args {
     /// in N (cyclic synchronous or profile torque). With --scenario the scenario's own
     /// reading (its simulator drive.unit) decides. A --config file that sets the other
     /// drive.command is an error.
-    #[arg(long, value_enum, default_value_t = ExprUnit::Speed, conflicts_with = "scenario")]
-    pub unit: ExprUnit,
+    #[arg(long, default_value = "speed", value_parser = unit_parser(), conflicts_with = "scenario")]
+    pub unit: DriveReading,
     /// Seconds to drive once the drives are enabled (default: the scenario's duration;
     /// with --left/--right: until Ctrl-C).
     #[arg(long)]
@@ -71,13 +74,19 @@ pub struct Args {
     pub sim_config: Option<PathBuf>,
 }
 
-/// How custom `--left/--right` expressions are read.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
-pub enum ExprUnit {
-    /// Track force in N: torque mode.
-    Force,
-    /// Sprocket speed in deg/s: velocity mode.
-    Speed,
+/// `--unit force|speed`: how custom `--left/--right` expressions are read.
+fn unit_parser() -> impl TypedValueParser<Value = DriveReading> {
+    PossibleValuesParser::new([
+        PossibleValue::new("force").help("Track force in N: torque mode"),
+        PossibleValue::new("speed").help("Sprocket speed in deg/s: velocity mode"),
+    ])
+    .map(|unit| {
+        if unit == "force" {
+            DriveReading::SprocketForceN
+        } else {
+            DriveReading::SprocketSpeedDegps
+        }
+    })
 }
 
 /// The exit code for a report.
@@ -122,33 +131,31 @@ fn print_report(report: &DriveReport, record: &std::path::Path) {
     );
 }
 
-/// A named scenario's drives read by the scenario's own `drive.unit`: belt speeds by its
-/// sprocket under the speed reading (velocity mode), track forces otherwise (torque mode).
-struct ScenarioProfile {
-    config: SimConfig,
-    left: DriveExpr,
-    right: DriveExpr,
-}
 
-impl DriveProfile for ScenarioProfile {
-    fn mode(&self) -> CommandMode {
-        if self.config.drive.unit.is_speed() {
-            CommandMode::Velocity
-        } else {
-            CommandMode::Torque
-        }
-    }
+/// How far a profile without a duration (`--left/--right`, until Ctrl-C) is checked for
+/// values that are not finite [s].
+const UNBOUNDED_CHECK_S: f64 = 3600.0;
+/// The time step of that check [s] (finer than any control cycle dslv runs).
+const CHECK_STEP_S: f64 = 0.005;
 
-    fn setpoint(&mut self, t: Seconds) -> Setpoint {
-        let program = self.config.program(self.left.clone(), self.right.clone());
-        match program.command(t) {
-            TrackCommand::Forces(forces) => Setpoint::Forces(forces),
-            TrackCommand::BeltSpeeds(v) => Setpoint::BeltSpeeds(BeltSpeeds {
-                left: v.left,
-                right: v.right,
-            }),
-        }
+/// Refuses a profile that is not finite somewhere in the run, before anything moves.
+fn check_program(p: &DriveProgram, duration_s: f64) -> Result<()> {
+    let d = if duration_s.is_finite() && duration_s > 0.0 {
+        duration_s
+    } else {
+        UNBOUNDED_CHECK_S
+    };
+    if let Some(bad) = p.first_non_finite(Seconds(d), Seconds(CHECK_STEP_S)) {
+        bail!(
+            "the drive profile is not finite at t = {} s (left {}, right {} {}): a profile must \
+             be finite over the whole run (a division by zero?); nothing was sent to the drives",
+            cli::fmt_seconds(bad.t.0),
+            bad.left,
+            bad.right,
+            p.reading.unit()
+        );
     }
+    Ok(())
 }
 
 /// Run `dslv drive`; the exit code tells how the run ended.
@@ -174,7 +181,7 @@ pub fn run(args: Args) -> Result<ExitCode> {
             "--fault injects into the in-process emulated vehicle: it needs --bus loopback (on a real bus use `dslv emulate --fault`)"
         );
     }
-    let scenario = args.scenario.as_deref().map(Scenario::named).transpose()?;
+    let scenario = args.scenario.as_deref().map(load_scenario).transpose()?;
     let mut cfg = match (&args.config, &scenario) {
         (Some(p), _) => GatewayConfig::load(p)?,
         (None, Some(s)) if s.name == "prototype" => GatewayConfig::prototype(),
@@ -183,11 +190,8 @@ pub fn run(args: Args) -> Result<ExitCode> {
     let (profile, name, default_duration, reading): (Box<dyn DriveProfile>, _, _, String) =
         match &scenario {
             Some(s) => {
-                let p = ScenarioProfile {
-                    config: s.config.clone(),
-                    left: s.left.clone(),
-                    right: s.right.clone(),
-                };
+                let p = s.config.program(s.left.clone(), s.right.clone());
+                check_program(&p, args.duration.unwrap_or(s.duration.0))?;
                 let why = match p.mode() {
                     CommandMode::Velocity => format!(
                         "scenario {} reads its drive values as sprocket speeds (deg/s)",
@@ -203,23 +207,21 @@ pub fn run(args: Args) -> Result<ExitCode> {
                 let (Some(l), Some(r)) = (&args.left, &args.right) else {
                     bail!("give --scenario NAME or both --left EXPR and --right EXPR");
                 };
-                let left = DriveExpr::parse(l).with_context(|| format!("--left {l:?}"))?;
-                let right = DriveExpr::parse(r).with_context(|| format!("--right {r:?}"))?;
-                let reading = match args.unit {
-                    ExprUnit::Force => ExprReading::TrackForceN,
-                    ExprUnit::Speed => ExprReading::SprocketSpeedDegps {
-                        sprocket_radius_m: cfg.drive.sprocket_radius_m,
-                    },
+                let left: DriveExpr = parse_expr(l).context("--left")?;
+                let right: DriveExpr = parse_expr(r).context("--right")?;
+                let why = match args.unit.mode() {
+                    CommandMode::Torque => "--unit force gives track forces",
+                    CommandMode::Velocity => {
+                        "--unit speed (the default) gives sprocket speeds (deg/s)"
+                    }
                 };
-                let why = match args.unit {
-                    ExprUnit::Force => "--unit force gives track forces",
-                    ExprUnit::Speed => "--unit speed (the default) gives sprocket speeds (deg/s)",
-                };
-                let p = ExprProfile {
+                let p = DriveProgram {
                     left,
                     right,
-                    reading,
+                    reading: args.unit,
+                    sprocket_radius: Metres(cfg.drive.sprocket_radius_m),
                 };
+                check_program(&p, args.duration.unwrap_or(UNBOUNDED_CHECK_S))?;
                 (Box::new(p), "custom".to_string(), None, why.to_string())
             }
         };

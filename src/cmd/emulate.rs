@@ -6,11 +6,11 @@ use std::time::Duration;
 
 use anyhow::{Context, Result, bail};
 use dslv_can::{
-    BusSpec, CanError, FaultSpec, GatewayConfig, Plant, PlantCommand, PlantReading, SocketCanBus,
-    TrackMotion, VehicleEmulator,
+    BusSpec, CanError, FaultSpec, GatewayConfig, Plant, PlantReading, SocketCanBus, TrackMotion,
+    VehicleEmulator,
 };
 use dslv_sim::{Scenario, SimConfig, Simulator};
-use dslv_types::{BeltSpeeds, DriveForces, RadiansPerSecond, Seconds, TrackCommand};
+use dslv_types::{DriveForces, RadiansPerSecond, Seconds, TrackCommand};
 
 /// Arguments of `dslv emulate`.
 #[derive(Debug, clap::Args)]
@@ -66,18 +66,11 @@ impl SimPlant {
 }
 
 impl Plant for SimPlant {
-    fn step(&mut self, command: PlantCommand, dt: Seconds) -> Result<PlantReading, CanError> {
+    fn step(&mut self, command: TrackCommand, dt: Seconds) -> Result<PlantReading, CanError> {
         let steps = (dt.0 / self.sim.dt().0).round().max(1.0) as usize;
         let plant_err = |e: dslv_sim::SimError| CanError::Plant(e.to_string());
         let mut applied = DriveForces::default();
         for _ in 0..steps {
-            let command = match command {
-                PlantCommand::Forces(f) => TrackCommand::Forces(f),
-                PlantCommand::BeltSpeeds(v) => TrackCommand::BeltSpeeds(BeltSpeeds {
-                    left: v.left,
-                    right: v.right,
-                }),
-            };
             applied = self.sim.step(command).map_err(plant_err)?;
         }
         let tracks = self.sim.tracks();

@@ -99,17 +99,20 @@ fn an_output_that_is_an_input_is_refused_and_the_input_kept() {
     let r = fails_in(
         d,
         &[
-            "train",
-            "--data",
-            s(&run),
-            "-o",
+            "drive",
+            "--bus",
+            "loopback",
+            "--scenario",
+            "constant",
+            "--record",
             "z.msgpack",
-            "--report",
+            "--log",
             "z.msgpack",
         ],
     );
+    assert!(!d.join("z.msgpack").exists());
     assert!(
-        r.stderr.contains("same file as the output -o"),
+        r.stderr.contains("same file as the output --record"),
         "{}",
         r.stderr
     );

@@ -4,10 +4,11 @@
 //!
 //! The gateway commands the drives' torque (cyclic synchronous or profile torque, from
 //! track forces) or their velocity (cyclic synchronous velocity, from belt speeds), as the
-//! [`DriveProfile`] and `drive.command` ([`CommandMode`]) say; the emulated drives follow
-//! either through a [`Plant`] stepped by [`PlantCommand`].
+//! [`DriveProfile`] and `drive.command` ([`CommandMode`](dslv_types::CommandMode)) say;
+//! the emulated drives follow either through a [`Plant`] stepped by a
+//! [`TrackCommand`](dslv_types::TrackCommand).
 //!
-//! The protocol parts ([`Gateway`], [`VehicleEmulator`], [`SdoClient`]) are sans-I/O:
+//! The protocol parts ([`Gateway`], [`VehicleEmulator`]) are sans-I/O:
 //! frames and the current time go in, frames come out, so tests drive time explicitly.
 //! [`run_drive`] and [`run_emulator`] put them on a real bus in real time.
 //!
@@ -26,44 +27,34 @@
 //! # Ok::<(), dslv_can::CanError>(())
 //! ```
 
-mod bus;
-mod canopen;
-mod cia402;
 mod config;
-mod emulator;
+mod device;
 mod error;
-mod frame;
-mod gateway;
-mod od;
-mod runner;
-mod sdo;
-mod socketcan_bus;
+mod master;
+mod protocol;
 #[cfg(test)]
 mod tests;
+mod transport;
 
-pub use bus::{BusSpec, BusStats, CanBus, Filter, LoopbackBus, LoopbackHub};
-pub use canopen::{
+pub use config::{
+    BusConfig, ConnectionLossAction, DriveConfig, EmulatorConfig, GatewayConfig, NodesConfig,
+    TimingConfig, TorqueMode, VehicleConfig,
+};
+pub use device::emulator::{
+    DriveEmulator, FaultKind, FaultSpec, Plant, PlantReading, Side, TrackMotion, VehicleEmulator,
+};
+pub use device::run::{EmulatorReport, run_emulator};
+pub use error::{CanError, ConfigError, SdoAbortCode, SdoError, TransportError};
+pub use master::gateway::{
+    BeltSpeedProfile, DriveProfile, DriveReport, Gateway, GatewayIo, Phase, StopReason,
+};
+pub use master::run::{DriveOptions, DriveProgress, run_drive};
+pub use protocol::canopen::{
     DriveCommand, DriveMotion, DriveStatus, Emcy, Message, NavRaw, NmtCommand, NmtState, SdoReply,
     SdoRequest, VelocityCommand,
 };
-pub use cia402::{Cia402State, Goal, Sequencer, StatusWord};
-pub use config::{
-    BusConfig, CommandMode, ConnectionLossAction, DEFAULT_MAX_BELT_SPEED_MPS, DriveConfig,
-    EmulatorConfig, GatewayConfig, NodesConfig, SI_UNIT_RPM, TimingConfig, TorqueMode,
-    VehicleConfig, velocity_unit_rpm,
-};
-pub use emulator::{
-    DriveEmulator, FaultKind, FaultSpec, Plant, PlantCommand, PlantReading, Side, TrackMotion,
-    VehicleEmulator,
-};
-pub use error::{CanError, SdoAbortCode};
-pub use frame::{Frame, FrameKind, LogRecord, NodeId};
-pub use gateway::{
-    BeltSpeedProfile, BeltSpeeds, DriveProfile, DriveReport, ExprProfile, ExprReading, Gateway,
-    GatewayIo, MODE_CSV, Phase, Setpoint, StopReason, configuration_script,
-};
-pub use runner::{
-    DriveOptions, DriveProgress, EmulatorReport, TrafficLog, run_drive, run_emulator,
-};
-pub use sdo::{SdoClient, SdoDone, SdoOp, SdoStep};
-pub use socketcan_bus::{Backoff, SocketCanBus};
+pub use protocol::cia402::Cia402State;
+pub use protocol::frame::{Frame, FrameKind, LogRecord, NodeId};
+pub use transport::bus::{BusSpec, BusStats, CanBus, Filter, LoopbackBus, LoopbackHub};
+#[cfg(feature = "socketcan")]
+pub use transport::socketcan::SocketCanBus;
