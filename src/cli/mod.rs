@@ -4,6 +4,7 @@
 
 pub mod files;
 pub mod logging;
+pub mod vehicle;
 
 use anyhow::{Context, Result, bail};
 use dslv_types::{DriveExpr, ExprError};

@@ -9,15 +9,13 @@ use std::time::Duration;
 use anyhow::{Context, Result, bail};
 use clap::builder::{PossibleValue, PossibleValuesParser, TypedValueParser};
 use dslv_can::{
-    BusSpec, DriveOptions, DriveProfile, DriveReport, GatewayConfig, LoopbackHub, Phase,
-    SocketCanBus, StopReason,
+    BusSpec, DriveOptions, DriveProfile, DriveReport, LoopbackHub, Phase, SocketCanBus, StopReason,
 };
 use dslv_types::{CommandMode, DriveExpr, DriveProgram, DriveReading, Metres, Seconds};
 use indicatif::{ProgressBar, ProgressStyle};
 
 use crate::cli::files::{self, FilePlan};
-use crate::cli::{self, load_scenario, parse_expr};
-use crate::cmd::emulate;
+use crate::cli::{self, load_scenario, parse_expr, vehicle};
 
 /// Exit code of a safety stop (heartbeat, fault, stale feedback, bus-off, run error).
 pub const EXIT_SAFETY_STOP: u8 = 3;
@@ -131,7 +129,6 @@ fn print_report(report: &DriveReport, record: &std::path::Path) {
     );
 }
 
-
 /// How far a profile without a duration (`--left/--right`, until Ctrl-C) is checked for
 /// values that are not finite [s].
 const UNBOUNDED_CHECK_S: f64 = 3600.0;
@@ -182,11 +179,7 @@ pub fn run(args: Args) -> Result<ExitCode> {
         );
     }
     let scenario = args.scenario.as_deref().map(load_scenario).transpose()?;
-    let mut cfg = match (&args.config, &scenario) {
-        (Some(p), _) => GatewayConfig::load(p)?,
-        (None, Some(s)) if s.name == "prototype" => GatewayConfig::prototype(),
-        (None, _) => GatewayConfig::default(),
-    };
+    let mut cfg = vehicle::gateway_config(args.config.as_ref(), scenario.as_ref())?;
     let (profile, name, default_duration, reading): (Box<dyn DriveProfile>, _, _, String) =
         match &scenario {
             Some(s) => {
@@ -289,12 +282,9 @@ pub fn run(args: Args) -> Result<ExitCode> {
                 .map_err(anyhow::Error::from)
             }
             BusSpec::Loopback => {
-                let (ecfg, sim) = emulate::configs(
-                    args.config.as_ref(),
-                    args.scenario.as_deref(),
-                    args.sim_config.as_ref(),
-                )?;
-                let emu = emulate::vehicle(&ecfg, &sim, &args.faults)?;
+                // The same gateway configuration and scenario as the master's, loaded once.
+                let sim = vehicle::sim_config(args.sim_config.as_ref(), scenario.as_ref())?;
+                let emu = vehicle::emulated(&cfg, &sim, &args.faults)?;
                 let hub = LoopbackHub::new();
                 let gw_bus = hub.endpoint();
                 let emu_bus = hub.endpoint();

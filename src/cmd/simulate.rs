@@ -324,4 +324,3 @@ fn check_finite(
     }
     Ok(())
 }
-
