@@ -9,6 +9,7 @@ use std::sync::atomic::{AtomicU64, Ordering};
 
 use serde::{Deserialize, Serialize};
 
+use crate::motion::SolverConfig;
 use crate::pipeline::Fold;
 use crate::pso::Objective;
 use crate::{SquaredDistances, SvrError, SvrParams, WarmStart, fit_precomputed};
@@ -52,11 +53,25 @@ pub enum SearchSpace {
     Log,
 }
 
+/// Which tuner searches the box.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum SearchMethod {
+    /// The particle swarm (`[pso]`).
+    #[default]
+    Pso,
+    /// Bayesian optimisation: a Gaussian-process surrogate with expected improvement
+    /// (`[bayes]`).
+    Bayes,
+}
+
 /// The box of (C, ε, σ) the swarm searches, in natural units (ε in scaled target units,
 /// σ in scaled input units; γ = 1/(2σ²)).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct SearchBox {
+    /// The tuner: `"pso"` (default) or `"bayes"`.
+    pub method: SearchMethod,
     /// Linear or logarithmic coordinates.
     pub space: SearchSpace,
     /// Lower corner \[C, ε, σ\]. In log space every value must be > 0.
@@ -79,6 +94,7 @@ impl Default for SearchBox {
     /// 10 % of the target range.
     fn default() -> Self {
         Self {
+            method: SearchMethod::Pso,
             space: SearchSpace::Log,
             lower: [0.1, 1e-4, 0.05],
             upper: [1000.0, 0.1, 5.0],
@@ -93,6 +109,7 @@ impl SearchBox {
     /// 1e-3, ε not capped.
     pub fn paper() -> Self {
         Self {
+            method: SearchMethod::Pso,
             space: SearchSpace::Linear,
             lower: [0.0, 0.0, 0.01],
             upper: [10.0, 10.0, 0.7],
@@ -204,14 +221,16 @@ impl Hyperparameters {
         }
     }
 
-    /// Solver parameters with the given tolerance and shrinking.
-    pub(crate) fn params(&self, tolerance: f64, shrinking: bool) -> SvrParams {
+    /// Solver parameters of a fit inside the search (with the iteration budget).
+    pub(crate) fn params(&self, solver: &SolverConfig) -> SvrParams {
         SvrParams {
             c: self.c,
             epsilon: self.epsilon,
             gamma: self.gamma,
-            tolerance,
-            shrinking,
+            tolerance: solver.tolerance,
+            shrinking: solver.shrinking,
+            cache_mb: solver.cache_mb,
+            max_iterations: solver.iteration_budget,
             ..SvrParams::default()
         }
     }
@@ -272,9 +291,7 @@ pub(crate) struct SvrObjective<'a> {
     pub folds: &'a [FoldData],
     pub target: usize,
     pub search: &'a SearchBox,
-    pub tolerance: f64,
-    pub shrinking: bool,
-    pub warm_start: bool,
+    pub solver: &'a SolverConfig,
     pub work: &'a Work,
 }
 
@@ -282,10 +299,9 @@ impl Objective for SvrObjective<'_> {
     type Warm = Vec<Option<WarmStart>>;
 
     fn evaluate(&self, position: &[f64], warm: &mut Option<Self::Warm>) -> Result<f64, SvrError> {
-        let params = self
-            .search
-            .hyperparameters(position)
-            .params(self.tolerance, self.shrinking);
+        let params = self.search.hyperparameters(position).params(self.solver);
+        let warm_start = self.solver.warm_start;
+        let mut penalised = false;
         let starts = warm.get_or_insert_with(|| vec![None; self.folds.len()]);
         let mut total = 0.0;
         for (fold, start) in self.folds.iter().zip(starts.iter_mut()) {
@@ -295,11 +311,7 @@ impl Objective for SvrObjective<'_> {
                 &fold.fit_x,
                 y,
                 &params,
-                if self.warm_start {
-                    start.as_ref()
-                } else {
-                    None
-                },
+                if warm_start { start.as_ref() } else { None },
             )?;
             self.work.fits.fetch_add(1, Ordering::Relaxed);
             self.work
@@ -307,16 +319,22 @@ impl Objective for SvrObjective<'_> {
                 .fetch_add(fit.iterations as u64, Ordering::Relaxed);
             if !fit.converged {
                 self.work.unconverged.fetch_add(1, Ordering::Relaxed);
+                penalised |= self.solver.iteration_budget.is_some();
             }
             total += match &fold.validate {
                 None => mse(fit.train_predictions.iter().copied(), y),
                 Some((vx, vy)) => mse(vx.iter().map(|r| fit.model.predict(r)), &vy[self.target]),
             };
-            if self.warm_start {
+            if warm_start {
                 *start = Some(fit.warm);
             }
         }
-        Ok(total / self.folds.len() as f64)
+        let fitness = total / self.folds.len() as f64;
+        Ok(if penalised {
+            fitness * self.solver.budget_penalty
+        } else {
+            fitness
+        })
     }
 }
 
@@ -384,13 +402,12 @@ mod tests {
         let inside = FoldData::build(&folds, &x, &y, true).unwrap();
         let search = SearchBox::default();
         let work = Work::default();
+        let solver = SolverConfig::default();
         let obj = |folds| SvrObjective {
             folds,
             target: 0,
             search: &search,
-            tolerance: 1e-3,
-            shrinking: true,
-            warm_start: true,
+            solver: &solver,
             work: &work,
         };
         let pos = [1.0, -3.0, -1.0];
@@ -409,5 +426,50 @@ mod tests {
             "a warm restart at the same point"
         );
         assert_eq!(work.fits.load(Ordering::Relaxed), 4);
+    }
+
+    /// A candidate whose fits meet the iteration budget stops there and scores its
+    /// stopped model's fitness times the penalty; without a budget it converges.
+    #[test]
+    fn the_iteration_budget_stops_fits_and_penalises_the_candidate() {
+        let x: Vec<Vec<f64>> = (0..80).map(|i| vec![f64::from(i) / 79.0]).collect();
+        let col: Vec<f64> = x.iter().map(|r| (9.0 * r[0]).sin() * 0.5 + 0.5).collect();
+        let y: [Vec<f64>; 6] = std::array::from_fn(|_| col.clone());
+        let folds = [Fold {
+            fit: (0..60).collect(),
+            validate: (60..80).collect(),
+        }];
+        let data = FoldData::build(&folds, &x, &y, false).unwrap();
+        let search = SearchBox::default();
+        let pos = [2.5, -3.5, -1.0];
+        let score = |iteration_budget, budget_penalty| {
+            let work = Work::default();
+            let solver = SolverConfig {
+                iteration_budget,
+                budget_penalty,
+                ..SolverConfig::default()
+            };
+            let obj = SvrObjective {
+                folds: &data,
+                target: 0,
+                search: &search,
+                solver: &solver,
+                work: &work,
+            };
+            let f = obj.evaluate(&pos, &mut None).unwrap();
+            (
+                f,
+                work.smo_iterations.load(Ordering::Relaxed),
+                work.unconverged.load(Ordering::Relaxed),
+            )
+        };
+        let (free, free_iters, free_stopped) = score(None, 10.0);
+        assert_eq!(free_stopped, 0);
+        assert!(free_iters > 5, "{free_iters} iterations");
+        let (stopped, iters, n_stopped) = score(Some(5), 1.0);
+        assert_eq!((iters, n_stopped), (5, 1));
+        let (penalised, ..) = score(Some(5), 10.0);
+        assert_eq!(penalised, 10.0 * stopped);
+        assert!(penalised > free, "{penalised} vs {free}");
     }
 }

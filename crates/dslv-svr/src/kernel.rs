@@ -147,6 +147,19 @@ impl SquaredDistances {
 /// Largest kernel buffer a thread keeps between fits (64 MB, n ≈ 4,000).
 const RETAINED_FLOATS: usize = 16 << 20;
 
+/// Default size of the kernel storage of one fit, in MiB (2²⁰ bytes, LIBSVM's unit): the
+/// whole l × l f32 matrix when it fits (l ≤ 7,240), otherwise an LRU cache of l-long rows
+/// of that size. LIBSVM's default is 100 MiB of rows of the same length; twice that keeps
+/// fits of l ≈ 10⁴ mostly out of the cache-miss regime while n = 50,000 still trains in
+/// well under 2 GB.
+pub const DEFAULT_CACHE_MB: f64 = 200.0;
+
+/// Fewest rows a cache holds: the solver reads two rows at once (i and j of a step).
+const MIN_CACHED_ROWS: usize = 2;
+
+/// No row (in `slot_of`) / no owner (in the cache).
+const NONE: u32 = u32::MAX;
+
 thread_local! {
     static KERNEL_BUFFER: std::cell::RefCell<Vec<f32>> = const { std::cell::RefCell::new(Vec::new()) };
 }
@@ -184,20 +197,62 @@ pub(crate) enum Source<'a> {
     Linear { rows: &'a [Vec<f64>] },
 }
 
-/// The n × n kernel matrix in f32 (LIBSVM also keeps its kernel columns in single
-/// precision), resident for the whole fit. Rows are computed on first use, so a fit that
-/// touches few samples pays for few rows.
+/// Least-recently-used bookkeeping of a row cache: which row each slot holds and when it
+/// was last read. Eviction scans the stamps (a few thousand slots at most, far cheaper
+/// than the l kernel values a refill computes), and the choice depends only on the order
+/// of reads, so a fit is deterministic whatever the cache size.
+struct RowCache {
+    owner: Vec<u32>,
+    stamp: Vec<u64>,
+    clock: u64,
+    used: usize,
+}
+
+impl RowCache {
+    #[inline(always)]
+    fn touch(&mut self, slot: usize) {
+        self.clock += 1;
+        self.stamp[slot] = self.clock;
+    }
+
+    /// A free slot, or the least recently used one (its row is returned for eviction).
+    fn claim(&mut self) -> (usize, Option<usize>) {
+        if self.used < self.owner.len() {
+            self.used += 1;
+            return (self.used - 1, None);
+        }
+        let mut best = 0;
+        for (s, &t) in self.stamp.iter().enumerate() {
+            if t < self.stamp[best] {
+                best = s;
+            }
+        }
+        (best, Some(self.owner[best] as usize))
+    }
+}
+
+/// The l × l kernel matrix in f32 (LIBSVM also keeps its kernel columns in single
+/// precision), rows computed on first use, so a fit that touches few samples pays for few
+/// rows. Stored whole when l² floats fit in the configured size, otherwise as an LRU cache
+/// of as many rows as fit (at least two); a row evicted and needed again is recomputed
+/// with the same bits, so the cache size changes the speed of a fit, never its result.
 pub(crate) struct KernelMatrix<'a> {
     n: usize,
     source: Source<'a>,
+    /// Row storage: slot s holds n values at s·n.
     data: Vec<f32>,
-    done: Vec<bool>,
+    /// Slot of each row, or `NONE`.
+    slot_of: Vec<u32>,
+    /// `None`: every row has its own slot (slot = row).
+    cache: Option<RowCache>,
+    fills: usize,
     diag: Vec<f64>,
     scratch: Vec<f64>,
 }
 
 impl<'a> KernelMatrix<'a> {
-    pub(crate) fn new(n: usize, source: Source<'a>) -> Self {
+    /// Kernel storage of at most `cache_bytes` (and at least two rows).
+    pub(crate) fn new(n: usize, source: Source<'a>, cache_bytes: usize) -> Self {
         let diag = match &source {
             Source::Rbf { .. } | Source::RbfRows { .. } => vec![1.0; n],
             Source::Linear { rows } => rows.iter().map(|r| dot(r, r)).collect(),
@@ -206,16 +261,33 @@ impl<'a> KernelMatrix<'a> {
             Source::RbfRows { columns, rows, .. } => columns.len() == rows.len() * rows[0].len(),
             _ => true,
         });
+        let row_bytes = n.max(1) * std::mem::size_of::<f32>();
+        let rows_that_fit = (cache_bytes / row_bytes).max(MIN_CACHED_ROWS);
+        let (slots, cache) = if rows_that_fit >= n {
+            (n, None)
+        } else {
+            (
+                rows_that_fit,
+                Some(RowCache {
+                    owner: vec![NONE; rows_that_fit],
+                    stamp: vec![0; rows_that_fit],
+                    clock: 0,
+                    used: 0,
+                }),
+            )
+        };
         // Reuse this thread's buffer from the previous fit: rows are written before they are
-        // read (`done`), so stale contents are harmless, and a swarm's thousands of fits
+        // read (`slot_of`), so stale contents are harmless, and a swarm's thousands of fits
         // skip allocating and page-faulting n² floats each time.
         let mut data = KERNEL_BUFFER.with(|b| std::mem::take(&mut *b.borrow_mut()));
-        data.resize(n * n, 0.0);
+        data.resize(slots * n, 0.0);
         Self {
             n,
             source,
             data,
-            done: vec![false; n],
+            slot_of: vec![NONE; n],
+            cache,
+            fills: 0,
             diag,
             scratch: vec![0.0; n],
         }
@@ -227,41 +299,60 @@ impl<'a> KernelMatrix<'a> {
         &self.diag
     }
 
-    /// Makes sure row `i` is computed.
+    /// Makes sure row `i` is held (and, in a cache, marks it most recently used).
     #[inline(always)]
     pub(crate) fn ensure(&mut self, i: usize) {
-        if !self.done[i] {
+        let s = self.slot_of[i];
+        if s == NONE {
             self.fill(i);
+        } else if let Some(c) = &mut self.cache {
+            c.touch(s as usize);
         }
     }
 
-    /// Computes row `i`: the AVX2 copy of the loops when the CPU has it (bit-identical,
-    /// see `simd`).
+    /// Computes row `i` into its slot: the AVX2 copy of the loops when the CPU has it
+    /// (bit-identical, see `simd`).
     #[inline(never)]
     fn fill(&mut self, i: usize) {
+        let slot = match &mut self.cache {
+            None => i,
+            Some(c) => {
+                let (slot, evicted) = c.claim();
+                if let Some(old) = evicted {
+                    self.slot_of[old] = NONE;
+                }
+                c.owner[slot] = i as u32;
+                c.touch(slot);
+                slot
+            }
+        };
         #[cfg(target_arch = "x86_64")]
         if crate::simd::avx2() {
             #[allow(unsafe_code)]
             // SAFETY: `simd::avx2()` has just checked that this CPU supports AVX2, the only
             // requirement of calling a function compiled with `target_feature(enable = "avx2")`.
             unsafe {
-                self.fill_avx2(i);
+                self.fill_avx2(i, slot);
             }
-            return;
+        } else {
+            self.fill_portable(i, slot);
         }
-        self.fill_portable(i);
+        #[cfg(not(target_arch = "x86_64"))]
+        self.fill_portable(i, slot);
+        self.slot_of[i] = slot as u32;
+        self.fills += 1;
     }
 
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2")]
-    fn fill_avx2(&mut self, i: usize) {
-        self.fill_portable(i);
+    fn fill_avx2(&mut self, i: usize, slot: usize) {
+        self.fill_portable(i, slot);
     }
 
     #[inline(always)]
-    fn fill_portable(&mut self, i: usize) {
+    fn fill_portable(&mut self, i: usize, slot: usize) {
         let n = self.n;
-        let out = &mut self.data[i * n..(i + 1) * n];
+        let out = &mut self.data[slot * n..(slot + 1) * n];
         match &self.source {
             Source::Rbf { dist, gamma } => {
                 let g = -*gamma;
@@ -296,20 +387,22 @@ impl<'a> KernelMatrix<'a> {
                 }
             }
         }
-        self.done[i] = true;
     }
 
-    /// How many rows have been computed.
+    /// How many rows have been computed (refills of evicted rows included).
     #[cfg(test)]
     pub(crate) fn rows_filled(&self) -> usize {
-        self.done.iter().filter(|&&d| d).count()
+        self.fills
     }
 
-    /// Row `i`; must have been [`ensure`](Self::ensure)d.
+    /// Row `i`; must have been [`ensure`](Self::ensure)d, with at most one other row
+    /// ensured since (a cache holds at least two).
     #[inline]
     pub(crate) fn row(&self, i: usize) -> &[f32] {
-        debug_assert!(self.done[i]);
-        &self.data[i * self.n..(i + 1) * self.n]
+        let s = self.slot_of[i];
+        debug_assert!(s != NONE);
+        let s = s as usize;
+        &self.data[s * self.n..(s + 1) * self.n]
     }
 }
 
@@ -393,7 +486,7 @@ mod tests {
         fn rbf_kernel_is_symmetric_with_unit_diagonal(rows in rows_strategy(), gamma in 0.01f64..10.0) {
             let n = rows.len();
             let dist = SquaredDistances::new(&rows).unwrap();
-            let mut km = KernelMatrix::new(n, Source::Rbf { dist: &dist, gamma });
+            let mut km = KernelMatrix::new(n, Source::Rbf { dist: &dist, gamma }, usize::MAX);
             for i in 0..n {
                 km.ensure(i);
             }
@@ -414,11 +507,12 @@ mod tests {
         fn kernel_rows_from_inputs_equal_rows_from_distances(rows in rows_strategy(), gamma in 0.01f64..10.0) {
             let n = rows.len();
             let dist = SquaredDistances::new(&rows).unwrap();
-            let mut a = KernelMatrix::new(n, Source::Rbf { dist: &dist, gamma });
+            let mut a = KernelMatrix::new(n, Source::Rbf { dist: &dist, gamma }, usize::MAX);
             let norms = rows.iter().map(|r| dot(r, r)).collect();
             let mut b = KernelMatrix::new(
                 n,
                 Source::RbfRows { rows: &rows, columns: columns(&rows), norms, gamma },
+                usize::MAX,
             );
             for i in 0..n {
                 a.ensure(i);

@@ -28,6 +28,7 @@
 //! # Ok::<(), dslv_svr::SvrError>(())
 //! ```
 
+mod bayes;
 mod error;
 mod eval;
 mod features;
@@ -40,13 +41,14 @@ mod simd;
 mod smo;
 mod svr;
 
+pub use bayes::BayesConfig;
 pub use error::SvrError;
 pub use eval::{
     EvalBlock, Evaluation, FreeRunFit, HORIZONS, StateScore, comparison_table, evaluate,
 };
 pub use features::FeatureSet;
-pub use fitness::{FitnessMode, Hyperparameters, SearchBox, SearchSpace};
-pub use kernel::{Kernel, SquaredDistances};
+pub use fitness::{FitnessMode, Hyperparameters, SearchBox, SearchMethod, SearchSpace};
+pub use kernel::{DEFAULT_CACHE_MB, Kernel, SquaredDistances};
 pub use motion::{
     DataFingerprint, MODEL_FORMAT, MODEL_FORMAT_VERSION, MotionModel, SolverConfig, StateModel,
     StateReport, TrainConfig, TrainProgress, TrainReport, training_pairs_csv,

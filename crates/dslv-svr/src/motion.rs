@@ -1,19 +1,21 @@
 //! The six-SVR motion model: training configuration, training by PSO, prediction and its
 //! file.
 
-use std::io::Write;
 use std::path::Path;
 use std::sync::atomic::Ordering;
 use std::time::Instant;
 
-use dslv_types::{DriveForces, Trajectory, VehicleState};
+use dslv_types::{DriveForces, Trajectory, TypesError, VehicleState};
 use serde::{Deserialize, Serialize};
 
+use crate::bayes::{Bayes, BayesConfig};
 use crate::features::FeatureSet;
-use crate::fitness::{FitnessMode, FoldData, Hyperparameters, SearchBox, SvrObjective, Work};
+use crate::fitness::{
+    FitnessMode, FoldData, Hyperparameters, SearchBox, SearchMethod, SvrObjective, Work,
+};
 use crate::pipeline::{self, MinMaxScaler, Scaling};
 use crate::pso::{PsoConfig, Swarm};
-use crate::{SquaredDistances, SvrError, SvrModel, fit_precomputed};
+use crate::{SquaredDistances, SvrError, SvrModel, SvrParams, fit_precomputed};
 
 /// The `format` field of a motion-model file.
 pub const MODEL_FORMAT: &str = "dslv-motion-model";
@@ -35,6 +37,19 @@ pub struct SolverConfig {
     /// Start each particle's fit from its previous solution. Results move only within
     /// the solver tolerance; the final models are always refitted from scratch.
     pub warm_start: bool,
+    /// Kernel storage of one fit, MiB (> 0, default 200): the whole kernel when it fits,
+    /// otherwise an LRU row cache of this size. Speed and memory only, never results.
+    pub cache_mb: f64,
+    /// SMO iterations a fit inside the search may take (≥ 1; absent: no budget beyond
+    /// LIBSVM's own limit). A fit that reaches it stops there, and the candidate's
+    /// fitness is the stopped model's multiplied by `budget_penalty`: the swarm learns to
+    /// avoid hyperparameters whose solve runs far past its siblings' instead of waiting
+    /// for them. Iteration counts are deterministic, so the search stays reproducible.
+    /// The final refit of the chosen hyperparameters is never budgeted.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub iteration_budget: Option<usize>,
+    /// Factor (≥ 1, default 10) on the fitness of a candidate that met the budget.
+    pub budget_penalty: f64,
 }
 
 impl Default for SolverConfig {
@@ -43,6 +58,9 @@ impl Default for SolverConfig {
             tolerance: 1e-3,
             shrinking: true,
             warm_start: true,
+            cache_mb: crate::kernel::DEFAULT_CACHE_MB,
+            iteration_budget: None,
+            budget_penalty: 10.0,
         }
     }
 }
@@ -63,8 +81,10 @@ pub struct TrainConfig {
     pub fitness: FitnessMode,
     /// The hyperparameter box.
     pub search: SearchBox,
-    /// The swarm.
+    /// The swarm (`search.method = "pso"`).
     pub pso: PsoConfig,
+    /// The Bayesian optimiser (`search.method = "bayes"`).
+    pub bayes: BayesConfig,
     /// The SVR solver.
     pub solver: SolverConfig,
 }
@@ -81,6 +101,7 @@ impl Default for TrainConfig {
             fitness: FitnessMode::default(),
             search: SearchBox::default(),
             pso: PsoConfig::default(),
+            bayes: BayesConfig::default(),
             solver: SolverConfig::default(),
         }
     }
@@ -99,6 +120,7 @@ impl TrainConfig {
             fitness: FitnessMode::TrainMse {},
             search: SearchBox::paper(),
             pso: PsoConfig::paper(),
+            bayes: BayesConfig::default(),
             solver: SolverConfig::default(),
         }
     }
@@ -127,6 +149,18 @@ impl TrainConfig {
         })?;
         c.validate()?;
         Ok(c)
+    }
+
+    /// Reads and validates a TOML configuration file.
+    ///
+    /// Errors: [`SvrError::Io`] naming the file, then as [`from_toml`](Self::from_toml)
+    /// (the parse error carries the line and a caret under the bad value).
+    pub fn load(path: &Path) -> Result<Self, SvrError> {
+        let text = std::fs::read_to_string(path).map_err(|source| SvrError::Io {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        Self::from_toml(&text)
     }
 
     /// The configuration as TOML text.
@@ -166,10 +200,32 @@ impl TrainConfig {
         }
         self.search.validate()?;
         self.pso.validate()?;
+        self.bayes.validate()?;
         if !(self.solver.tolerance.is_finite() && self.solver.tolerance > 0.0) {
             return bad(
                 "solver.tolerance",
                 format!("must be finite and > 0, got {}", self.solver.tolerance),
+            );
+        }
+        if !(self.solver.cache_mb.is_finite() && self.solver.cache_mb > 0.0) {
+            return bad(
+                "solver.cache_mb",
+                format!("must be finite and > 0 (MiB), got {}", self.solver.cache_mb),
+            );
+        }
+        if self.solver.iteration_budget == Some(0) {
+            return bad(
+                "solver.iteration_budget",
+                "must be at least 1, got 0".into(),
+            );
+        }
+        if !(self.solver.budget_penalty.is_finite() && self.solver.budget_penalty >= 1.0) {
+            return bad(
+                "solver.budget_penalty",
+                format!(
+                    "must be finite and >= 1, got {}",
+                    self.solver.budget_penalty
+                ),
             );
         }
         Ok(())
@@ -390,25 +446,16 @@ impl MotionModel {
             let range = ys.iter().copied().fold(f64::NEG_INFINITY, f64::max)
                 - ys.iter().copied().fold(f64::INFINITY, f64::min);
             let (lower, upper) = config.search.bounds(range.max(0.0));
-            let swarm = Swarm::new(
-                PsoConfig {
-                    seed: config.pso.seed.wrapping_add(j as u64),
-                    ..config.pso.clone()
-                },
-                lower,
-                upper,
-            )?;
+
             let work = Work::default();
             let objective = SvrObjective {
                 folds: &fold_data,
                 target: j,
                 search: &config.search,
-                tolerance: config.solver.tolerance,
-                shrinking: config.solver.shrinking,
-                warm_start: config.solver.warm_start,
+                solver: &config.solver,
                 work: &work,
             };
-            let outcome = swarm.run(&objective, &mut |p| {
+            let mut report = |p: &crate::pso::PsoProgress| {
                 progress(&TrainProgress {
                     model: j,
                     target,
@@ -416,13 +463,36 @@ impl MotionModel {
                     iterations: p.iterations,
                     best_fitness: p.best_fitness,
                 })
-            })?;
+            };
+            let outcome = match config.search.method {
+                SearchMethod::Pso => Swarm::new(
+                    PsoConfig {
+                        seed: config.pso.seed.wrapping_add(j as u64),
+                        ..config.pso.clone()
+                    },
+                    lower,
+                    upper,
+                )?
+                .run(&objective, &mut report)?,
+                SearchMethod::Bayes => Bayes::new(
+                    BayesConfig {
+                        seed: config.bayes.seed.wrapping_add(j as u64),
+                        ..config.bayes.clone()
+                    },
+                    lower,
+                    upper,
+                )?
+                .run(&objective, &mut report)?,
+            };
             let hyper = config.search.hyperparameters(&outcome.best_position);
             let fit = fit_precomputed(
                 &full,
                 &set.x,
                 ys,
-                &hyper.params(config.solver.tolerance, config.solver.shrinking),
+                &SvrParams {
+                    max_iterations: None,
+                    ..hyper.params(&config.solver)
+                },
                 None,
             )?;
             reports.push(StateReport {
@@ -611,18 +681,14 @@ impl MotionModel {
     /// Writes the model atomically (a temporary file in the same folder, then renamed).
     pub fn save(&self, path: &Path) -> Result<(), SvrError> {
         let bytes = self.to_bytes()?;
-        let io = |source| SvrError::Io {
-            path: path.to_path_buf(),
-            source,
-        };
-        let mut tmp = path.as_os_str().to_owned();
-        tmp.push(".tmp");
-        let tmp = std::path::PathBuf::from(tmp);
-        let mut f = std::fs::File::create(&tmp).map_err(io)?;
-        f.write_all(&bytes).map_err(io)?;
-        f.sync_all().map_err(io)?;
-        drop(f);
-        std::fs::rename(&tmp, path).map_err(io)
+        // The workspace's one atomic write: a failed write removes its temporary file.
+        dslv_types::write_atomic(path, &bytes).map_err(|e| match e {
+            TypesError::Io { path, source, .. } => SvrError::Io { path, source },
+            other => SvrError::Io {
+                path: path.to_path_buf(),
+                source: std::io::Error::other(other.to_string()),
+            },
+        })
     }
 
     /// Reads a model written by [`MotionModel::save`].
@@ -700,6 +766,35 @@ pub(crate) mod tests {
         ));
     }
 
+    /// A configuration file loads like its text parses; a bad key's error shows the line
+    /// and a caret; a missing file names the file; a bad value names field, value and range.
+    #[test]
+    fn config_files_load_and_errors_point_at_the_problem() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("t.toml");
+        std::fs::write(&path, TrainConfig::quick().to_toml()).unwrap();
+        assert_eq!(TrainConfig::load(&path).unwrap(), TrainConfig::quick());
+        std::fs::write(&path, "[solver]\ncache_mb = \"big\"\n").unwrap();
+        match TrainConfig::load(&path) {
+            Err(SvrError::ConfigParse { reason }) => {
+                assert!(reason.contains("line 2") && reason.contains('^'), "{reason}");
+            }
+            other => panic!("{other:?}"),
+        }
+        std::fs::write(&path, "[solver]\ncache_mb = -1.0\n").unwrap();
+        match TrainConfig::load(&path) {
+            Err(SvrError::InvalidTrainConfig { field, reason }) => {
+                assert_eq!(field, "solver.cache_mb");
+                assert!(reason.contains("-1") && reason.contains("> 0"), "{reason}");
+            }
+            other => panic!("{other:?}"),
+        }
+        assert!(matches!(
+            TrainConfig::load(&dir.path().join("missing.toml")),
+            Err(SvrError::Io { .. })
+        ));
+    }
+
     #[test]
     fn saved_model_predicts_bit_identically() {
         let (model, _) = MotionModel::train(&runs(), &tiny_config(), &mut |_| {}).unwrap();
@@ -717,6 +812,23 @@ pub(crate) mod tests {
             }
         }
         assert!(back.was_trained_on(tr));
+    }
+
+    /// A save that fails (here: the target is a directory, so the final rename fails)
+    /// is an error naming the file and leaves no temporary file behind.
+    #[test]
+    fn a_failed_save_leaves_no_temporary_file() {
+        let (model, _) = MotionModel::train(&runs(), &tiny_config(), &mut |_| {}).unwrap();
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("m.msgpack");
+        std::fs::create_dir(&path).unwrap();
+        std::fs::write(path.join("keep"), b"x").unwrap();
+        assert!(matches!(model.save(&path), Err(SvrError::Io { .. })));
+        let names: Vec<_> = std::fs::read_dir(dir.path())
+            .unwrap()
+            .map(|e| e.unwrap().file_name())
+            .collect();
+        assert_eq!(names, vec![std::ffi::OsString::from("m.msgpack")]);
     }
 
     #[test]

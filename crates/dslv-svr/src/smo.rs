@@ -32,6 +32,8 @@ pub(crate) struct SmoProblem<'y> {
     pub epsilon: f64,
     pub tolerance: f64,
     pub shrinking: bool,
+    /// Iteration limit; `None` is LIBSVM's max(10⁷, 100 · 2l).
+    pub max_iterations: Option<usize>,
     /// Initial (α, α*), feasible for this C; zeros when `None`.
     pub start: Option<(Vec<f64>, Vec<f64>)>,
 }
@@ -76,6 +78,9 @@ struct Smo<'k, 'a> {
     /// selection scans track it in the same vector lanes as the values.
     pos: Vec<f64>,
     n_active: usize,
+    /// Below this many active variables the scans and the gradient update walk the
+    /// active prefix of `perm` (a gather) instead of all 2l entries (a contiguous sweep).
+    sparse_below: usize,
     unshrunk: bool,
     /// Scratch, 2l each.
     vals: Vec<f64>,
@@ -144,6 +149,28 @@ fn last_position(vals: &[f64], pos: &[f64], target: f64) -> f64 {
     best
 }
 
+/// A gathered element costs about three contiguous ones (the index load and the scattered
+/// reads of G, the flags and the kernel row defeat vectorisation), so the active prefix is
+/// walked once shrinking has left fewer than a quarter of the 2l variables active. Both
+/// walks compute the same values and break ties the same way, so the switch changes the
+/// time of an iteration, never its result.
+const SPARSE_FRACTION: usize = 4;
+
+#[cfg(test)]
+thread_local! {
+    /// Tests force one walk or the other (`Some(0)`: always contiguous; `Some(usize::MAX)`:
+    /// always gathered) to check that they agree bit for bit.
+    static SPARSE_BELOW_OVERRIDE: std::cell::Cell<Option<usize>> = const { std::cell::Cell::new(None) };
+}
+
+fn sparse_below(n: usize) -> usize {
+    #[cfg(test)]
+    if let Some(v) = SPARSE_BELOW_OVERRIDE.with(std::cell::Cell::get) {
+        return v;
+    }
+    n / SPARSE_FRACTION
+}
+
 /// Solves the ε-SVR dual on `km` (l × l).
 pub(crate) fn solve(km: &mut KernelMatrix<'_>, prob: SmoProblem<'_>) -> SmoSolution {
     let l = prob.y.len();
@@ -174,13 +201,17 @@ pub(crate) fn solve(km: &mut KernelMatrix<'_>, prob: SmoProblem<'_>) -> SmoSolut
         perm: (0..n as u32).collect(),
         pos: (0..n).map(|t| t as f64).collect(),
         n_active: n,
+        sparse_below: sparse_below(n),
         unshrunk: false,
         vals: vec![0.0; n],
         vals2: vec![0.0; n],
     };
     s.refresh_all_flags();
     s.init_gradient();
-    let (iterations, converged) = s.run(prob.shrinking);
+    let max_iter = prob
+        .max_iterations
+        .unwrap_or_else(|| (100usize.saturating_mul(n)).max(10_000_000));
+    let (iterations, converged) = s.run(prob.shrinking, max_iter);
     let rho = s.rho();
     let objective = s
         .perm
@@ -270,32 +301,31 @@ impl Smo<'_, '_> {
 
     /// Runs SMO to convergence (or the iteration limit): the AVX2 copy of the loop when
     /// the CPU has it, the portable one otherwise (bit-identical results, see `simd`).
-    fn run(&mut self, shrinking: bool) -> (usize, bool) {
+    fn run(&mut self, shrinking: bool, max_iter: usize) -> (usize, bool) {
         #[cfg(target_arch = "x86_64")]
         if crate::simd::avx2() {
             #[allow(unsafe_code)]
             // SAFETY: `simd::avx2()` has just checked that this CPU supports AVX2, the only
             // requirement of calling a function compiled with `target_feature(enable = "avx2")`.
-            return unsafe { self.run_avx2(shrinking) };
+            return unsafe { self.run_avx2(shrinking, max_iter) };
         }
-        self.run_portable(shrinking)
+        self.run_portable(shrinking, max_iter)
     }
 
     /// [`run_portable`](Self::run_portable) compiled with AVX2 (everything it calls in
     /// the iteration is `inline(always)`, so the loops are vectorised 4 f64 wide).
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2")]
-    fn run_avx2(&mut self, shrinking: bool) -> (usize, bool) {
-        self.run_portable(shrinking)
+    fn run_avx2(&mut self, shrinking: bool, max_iter: usize) -> (usize, bool) {
+        self.run_portable(shrinking, max_iter)
     }
 
     #[inline(always)]
-    fn run_portable(&mut self, shrinking: bool) -> (usize, bool) {
+    fn run_portable(&mut self, shrinking: bool, max_iter: usize) -> (usize, bool) {
         if self.zero_start_is_optimal() {
             return (0, true);
         }
         let n = 2 * self.l;
-        let max_iter = (100usize.saturating_mul(n)).max(10_000_000);
         let period = n.min(1000);
         let mut counter = period + 1;
         let mut iter = 0;
@@ -343,6 +373,9 @@ impl Smo<'_, '_> {
     /// in scan order, as in LIBSVM.
     #[inline(always)]
     fn select(&mut self) -> Option<(usize, usize)> {
+        if self.n_active < self.sparse_below {
+            return self.select_sparse();
+        }
         let l = self.l;
         let mut vals = std::mem::take(&mut self.vals);
         let mut vals2 = std::mem::take(&mut self.vals2);
@@ -422,6 +455,61 @@ impl Smo<'_, '_> {
         result
     }
 
+    /// [`select`](Self::select) over the active prefix of the scan order only: the same
+    /// values, the same extremes (exact max/min) and the same ties (the later scan
+    /// position wins: `>=` / `<=` while walking positions upwards).
+    #[inline(always)]
+    fn select_sparse(&mut self) -> Option<(usize, usize)> {
+        let l = self.l;
+        let active = &self.perm[..self.n_active];
+        let (g, up, low) = (&self.g[..2 * l], &self.up[..2 * l], &self.low[..2 * l]);
+        let mut gmax = f64::NEG_INFINITY;
+        let mut i = usize::MAX;
+        for &t in active {
+            let t = t as usize;
+            let v = if t < l { up[t] - g[t] } else { up[t] + g[t] };
+            if v >= gmax {
+                gmax = v;
+                i = t;
+            }
+        }
+        if gmax == f64::NEG_INFINITY {
+            return None;
+        }
+        let si = i % l;
+        self.km.ensure(si);
+        let ki = &self.km.row(si)[..l];
+        let qd = &self.km.diag()[..l];
+        let qd_i = qd[si];
+        let mut gmax2 = f64::NEG_INFINITY;
+        let mut obj_min = f64::INFINITY;
+        let mut j = usize::MAX;
+        for &t in active {
+            let t = t as usize;
+            if low[t] == 0.0 {
+                continue;
+            }
+            let m = if t < l { t } else { t - l };
+            let v = if t < l { g[t] } else { -g[t] };
+            gmax2 = if v > gmax2 { v } else { gmax2 };
+            let gd = gmax + v;
+            if gd > 0.0 {
+                let a = qd_i + qd[m] - 2.0 * f64::from(ki[m]);
+                let a = if a > 0.0 { a } else { TAU };
+                let obj = -(gd * gd) / a;
+                if obj <= obj_min {
+                    obj_min = obj;
+                    j = t;
+                }
+            }
+        }
+        if gmax + gmax2 < self.tol || obj_min == f64::INFINITY {
+            None
+        } else {
+            Some((i, j))
+        }
+    }
+
     /// Solves the two-variable sub-problem on (i, j) and updates G and Ḡ.
     #[inline(always)]
     fn update(&mut self, i: usize, j: usize) {
@@ -495,7 +583,22 @@ impl Smo<'_, '_> {
         self.refresh_flags(j);
         let a = yi * (ai - old_i);
         let b = yj * (aj - old_j);
-        {
+        if self.n_active < self.sparse_below {
+            // Only the active gradients, as LIBSVM updates them; the others are rebuilt
+            // by `reconstruct_gradient` before they are read again.
+            let ki = &self.km.row(si)[..l];
+            let kj = &self.km.row(sj)[..l];
+            let g = &mut self.g[..2 * l];
+            for &t in &self.perm[..self.n_active] {
+                let t = t as usize;
+                if t < l {
+                    g[t] += f64::from(ki[t]) * a + f64::from(kj[t]) * b;
+                } else {
+                    let m = t - l;
+                    g[t] -= f64::from(ki[m]) * a + f64::from(kj[m]) * b;
+                }
+            }
+        } else {
             // Inactive gradients are updated too (cheaper than skipping them in a
             // vectorised loop); they are never read before `reconstruct_gradient`
             // overwrites them, exactly as LIBSVM rebuilds its never-updated ones.
@@ -724,6 +827,7 @@ mod tests {
                 dist: &dist,
                 gamma: case.gamma,
             },
+            usize::MAX,
         );
         let sol = solve(
             &mut km,
@@ -733,6 +837,7 @@ mod tests {
                 epsilon: case.epsilon,
                 tolerance,
                 shrinking: case.shrinking,
+                max_iterations: None,
                 start: None,
             },
         );
@@ -844,6 +949,124 @@ mod tests {
         }
     }
 
+    fn with_sparse_below<T>(limit: usize, f: impl FnOnce() -> T) -> T {
+        SPARSE_BELOW_OVERRIDE.with(|c| c.set(Some(limit)));
+        let out = f();
+        SPARSE_BELOW_OVERRIDE.with(|c| c.set(None));
+        out
+    }
+
+    fn wavy_case(n: u32, c: f64, epsilon: f64, gamma: f64, shrinking: bool) -> Case {
+        let x: Vec<Vec<f64>> = (0..n)
+            .map(|i| {
+                let t = f64::from(i) / f64::from(n - 1);
+                vec![t, (7.0 * t).sin() * 0.5 + 0.5, (3.0 * t * t).fract()]
+            })
+            .collect();
+        let y = x
+            .iter()
+            .map(|r| (4.0 * r[0]).sin() + 0.3 * r[1] - 0.2 * r[2])
+            .collect();
+        Case {
+            x,
+            y,
+            c,
+            epsilon,
+            gamma,
+            shrinking,
+        }
+    }
+
+    /// Walking only the active variables (after shrinking) and sweeping all 2l of them
+    /// take the same steps to the same solution, bit for bit.
+    #[test]
+    fn gathered_and_contiguous_walks_give_identical_solutions() {
+        for (c, epsilon, gamma, tol) in [(8.0, 0.005, 12.5, 1e-6), (1.0, 0.05, 0.7, 1e-3)] {
+            let case = wavy_case(301, c, epsilon, gamma, true);
+            let dense = with_sparse_below(0, || run(&case, tol).0);
+            let sparse = with_sparse_below(usize::MAX, || run(&case, tol).0);
+            assert_eq!(dense.iterations, sparse.iterations);
+            assert!(dense.iterations > 0);
+            assert_eq!(dense.rho.to_bits(), sparse.rho.to_bits());
+            for (a, b) in dense.beta.iter().zip(&sparse.beta) {
+                assert_eq!(a.to_bits(), b.to_bits());
+            }
+        }
+    }
+
+    /// A kernel cache of two rows (the least the solver needs) recomputes evicted rows
+    /// with the same bits, so the solution equals the one on the whole matrix.
+    #[test]
+    fn a_tiny_row_cache_gives_the_same_solution_as_the_whole_matrix() {
+        let case = wavy_case(301, 8.0, 0.005, 12.5, true);
+        let dist = SquaredDistances::new(&case.x).unwrap();
+        let solve_with = |cache_bytes: usize| {
+            let mut km = KernelMatrix::new(
+                case.x.len(),
+                Source::Rbf {
+                    dist: &dist,
+                    gamma: case.gamma,
+                },
+                cache_bytes,
+            );
+            let sol = solve(
+                &mut km,
+                SmoProblem {
+                    y: &case.y,
+                    c: case.c,
+                    epsilon: case.epsilon,
+                    tolerance: 1e-6,
+                    shrinking: true,
+                    max_iterations: None,
+                    start: None,
+                },
+            );
+            (sol, km.rows_filled())
+        };
+        let (whole, whole_fills) = solve_with(usize::MAX);
+        let (tiny, tiny_fills) = solve_with(0);
+        assert!(whole_fills <= case.x.len());
+        assert!(
+            tiny_fills > whole_fills,
+            "{tiny_fills} refills vs {whole_fills}"
+        );
+        assert_eq!(whole.iterations, tiny.iterations);
+        assert_eq!(whole.rho.to_bits(), tiny.rho.to_bits());
+        for (a, b) in whole.beta.iter().zip(&tiny.beta) {
+            assert_eq!(a.to_bits(), b.to_bits());
+        }
+    }
+
+    /// An iteration limit stops the solver there and says so.
+    #[test]
+    fn the_iteration_limit_stops_the_solver() {
+        let case = wavy_case(201, 8.0, 0.0, 12.5, true);
+        let dist = SquaredDistances::new(&case.x).unwrap();
+        let mut km = KernelMatrix::new(
+            case.x.len(),
+            Source::Rbf {
+                dist: &dist,
+                gamma: case.gamma,
+            },
+            usize::MAX,
+        );
+        let sol = solve(
+            &mut km,
+            SmoProblem {
+                y: &case.y,
+                c: case.c,
+                epsilon: case.epsilon,
+                tolerance: 1e-6,
+                shrinking: true,
+                max_iterations: Some(50),
+                start: None,
+            },
+        );
+        assert_eq!(sol.iterations, 50);
+        assert!(!sol.converged);
+        assert!(sol.rho.is_finite());
+    }
+
     #[test]
     fn large_epsilon_gives_no_support_vectors() {
         let case = Case {
@@ -865,6 +1088,7 @@ mod tests {
                 dist: &dist,
                 gamma: 1.0,
             },
+            usize::MAX,
         );
         let again = solve(
             &mut km,
@@ -874,6 +1098,7 @@ mod tests {
                 epsilon: case.epsilon,
                 tolerance: 1e-3,
                 shrinking: true,
+                max_iterations: None,
                 start: None,
             },
         );

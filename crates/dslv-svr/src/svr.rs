@@ -3,7 +3,7 @@
 use serde::{Deserialize, Serialize};
 
 use crate::SvrError;
-use crate::kernel::{self, Kernel, KernelMatrix, Source, SquaredDistances};
+use crate::kernel::{self, DEFAULT_CACHE_MB, Kernel, KernelMatrix, Source, SquaredDistances};
 use crate::smo::{self, SmoProblem};
 
 /// ε-SVR hyperparameters.
@@ -25,6 +25,16 @@ pub struct SvrParams {
     pub shrinking: bool,
     /// Kernel function. Default RBF.
     pub kernel: Kernel,
+    /// Kernel storage of the fit, MiB (> 0; default [`DEFAULT_CACHE_MB`]): the whole l × l
+    /// f32 kernel when it fits, otherwise an LRU cache of kernel rows of this size (as
+    /// LIBSVM's `-m`). Changes the speed and memory of a fit, never its result. Not
+    /// serialised (a setting of the machine, not of the model).
+    #[serde(skip)]
+    pub cache_mb: f64,
+    /// SMO iteration limit; `None` (default) is LIBSVM's max(10⁷, 100 · 2l). A fit that
+    /// reaches it stops with [`SvrFit::converged`] false. Not serialised.
+    #[serde(skip)]
+    pub max_iterations: Option<usize>,
 }
 
 impl Default for SvrParams {
@@ -36,6 +46,8 @@ impl Default for SvrParams {
             tolerance: 1e-3,
             shrinking: true,
             kernel: Kernel::Rbf,
+            cache_mb: DEFAULT_CACHE_MB,
+            max_iterations: None,
         }
     }
 }
@@ -61,7 +73,7 @@ impl SvrParams {
     ///
     /// # Errors
     /// [`SvrError::InvalidParameter`] naming the field when C ≤ 0, ε < 0, γ ≤ 0 (RBF only),
-    /// tolerance ≤ 0, or any of them is not finite.
+    /// tolerance ≤ 0, cache_mb ≤ 0, any of them not finite, or `max_iterations` = 0.
     pub fn validate(&self) -> Result<(), SvrError> {
         let bad = |parameter, value, expected| {
             Err(SvrError::InvalidParameter {
@@ -81,6 +93,12 @@ impl SvrParams {
         }
         if !(self.tolerance.is_finite() && self.tolerance > 0.0) {
             return bad("tolerance", self.tolerance, "a finite value > 0");
+        }
+        if !(self.cache_mb.is_finite() && self.cache_mb > 0.0) {
+            return bad("cache_mb", self.cache_mb, "a finite value > 0");
+        }
+        if self.max_iterations == Some(0) {
+            return bad("max_iterations", 0.0, "at least 1");
         }
         Ok(())
     }
@@ -145,7 +163,8 @@ pub struct SvrFit {
     pub warm: WarmStart,
     /// SMO iterations (two-variable updates).
     pub iterations: usize,
-    /// False when the iteration limit (max(10⁷, 200 l), LIBSVM's) stopped the solver.
+    /// False when the iteration limit ([`SvrParams::max_iterations`]; by default LIBSVM's
+    /// max(10⁷, 200 l)) stopped the solver.
     pub converged: bool,
     /// Dual objective ½βᵀQβ + pᵀβ at the solution.
     pub objective: f64,
@@ -229,7 +248,9 @@ fn fit_checked(
         }
         None => None,
     };
-    let mut km = KernelMatrix::new(l, source);
+    // Saturating float-to-int cast: a huge cache is simply the whole matrix.
+    let cache_bytes = (params.cache_mb * 1_048_576.0) as usize;
+    let mut km = KernelMatrix::new(l, source, cache_bytes);
     let sol = smo::solve(
         &mut km,
         SmoProblem {
@@ -238,6 +259,7 @@ fn fit_checked(
             epsilon: params.epsilon,
             tolerance: params.tolerance,
             shrinking: params.shrinking,
+            max_iterations: params.max_iterations,
             start,
         },
     );

@@ -71,6 +71,7 @@ fn cases() -> Vec<Case> {
                 } else {
                     Kernel::Rbf
                 },
+                ..SvrParams::default()
             },
             n_sv: r[col("n_sv")].parse().expect("n_sv"),
             rho: num(&r[col("rho")]),
