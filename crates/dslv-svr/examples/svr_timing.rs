@@ -27,6 +27,14 @@ fn minimum(v: &[f64]) -> f64 {
     v.iter().copied().fold(f64::INFINITY, f64::min)
 }
 
+/// CPU time this thread has run, ms (Linux's schedstat, nanoseconds; NaN elsewhere).
+fn thread_cpu_ms() -> f64 {
+    std::fs::read_to_string("/proc/thread-self/schedstat")
+        .ok()
+        .and_then(|s| s.split_whitespace().next().and_then(|v| v.parse::<f64>().ok()))
+        .map_or(f64::NAN, |ns| ns / 1e6)
+}
+
 /// Peak resident set of this process in MiB (Linux; NaN elsewhere).
 fn peak_rss_mb() -> f64 {
     std::fs::read_to_string("/proc/self/status")
@@ -76,7 +84,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     } else {
         Some(SquaredDistances::new(&x)?)
     };
-    let (mut pre, mut full) = (vec![], vec![]);
+    let (mut pre, mut full, mut full_cpu) = (vec![], vec![], vec![]);
     let mut last = None;
     for _ in 0..repeats {
         if let Some(dist) = &dist {
@@ -85,9 +93,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             pre.push(t.elapsed().as_secs_f64() * 1e3);
             last = Some(fit);
         }
-        let t = Instant::now();
+        let (t, c) = (Instant::now(), thread_cpu_ms());
         let fit2 = SvrModel::fit(&x, &y, &params)?;
         full.push(t.elapsed().as_secs_f64() * 1e3);
+        full_cpu.push(thread_cpu_ms() - c);
         if let Some(fit) = &last {
             assert_eq!(fit.model, fit2.model);
         }
@@ -95,7 +104,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     }
     let fit = last.ok_or("REPEATS must be at least 1")?;
     println!(
-        "{} {:.17e} {} {:.4} {:.4} {:.4} {:.4} {:.1}",
+        "{} {:.17e} {} {:.4} {:.4} {:.4} {:.4} {:.1} {:.4}",
         fit.model.n_support(),
         fit.model.rho(),
         fit.iterations,
@@ -103,7 +112,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         minimum(&pre),
         median(full.clone()),
         minimum(&full),
-        peak_rss_mb()
+        peak_rss_mb(),
+        median(full_cpu)
     );
     Ok(())
 }
