@@ -777,7 +777,10 @@ pub(crate) mod tests {
         std::fs::write(&path, "[solver]\ncache_mb = \"big\"\n").unwrap();
         match TrainConfig::load(&path) {
             Err(SvrError::ConfigParse { reason }) => {
-                assert!(reason.contains("line 2") && reason.contains('^'), "{reason}");
+                assert!(
+                    reason.contains("line 2") && reason.contains('^'),
+                    "{reason}"
+                );
             }
             other => panic!("{other:?}"),
         }
@@ -793,6 +796,23 @@ pub(crate) mod tests {
             TrainConfig::load(&dir.path().join("missing.toml")),
             Err(SvrError::Io { .. })
         ));
+    }
+
+    /// The crate-level twin of the e2e configs check: the shipped training configs parse,
+    /// default.toml is exactly the default, bayes.toml selects the Bayesian optimiser.
+    #[test]
+    fn shipped_training_configs_parse() {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs/train");
+        assert_eq!(
+            TrainConfig::load(&dir.join("default.toml")).unwrap(),
+            TrainConfig::default()
+        );
+        let bayes = TrainConfig::load(&dir.join("bayes.toml")).unwrap();
+        assert_eq!(bayes.search.method, SearchMethod::Bayes);
+        assert_eq!(bayes.bayes, BayesConfig::default());
+        for name in ["paper.toml", "quick.toml"] {
+            TrainConfig::load(&dir.join(name)).unwrap();
+        }
     }
 
     #[test]
