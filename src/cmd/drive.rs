@@ -122,11 +122,19 @@ fn print_report(report: &DriveReport, record: &std::path::Path) {
     for line in &report.stop_log {
         println!("drive: stop: {line}");
     }
+    let to = report.recorded_to.as_deref().unwrap_or(record);
     println!(
         "drive: recorded {} samples to {}",
         report.samples,
-        record.display()
+        to.display()
     );
+    if to != record {
+        println!(
+            "drive: the run did not complete, so its samples are in {} and {} was left as it was",
+            to.display(),
+            record.display()
+        );
+    }
 }
 
 /// How far a profile without a duration (`--left/--right`, until Ctrl-C) is checked for

@@ -162,7 +162,8 @@ fn fit(a: &FitArgs) -> Result<()> {
         params,
         model: fit.model,
     };
-    let bytes = rmp_serde::to_vec_named(&file).context("cannot encode the model")?;
+    let bytes =
+        dslv_types::seal(rmp_serde::to_vec_named(&file).context("cannot encode the model")?);
     files::write_atomic(&a.output, &bytes)?;
     cli::wrote(&a.output);
     Ok(())
@@ -176,7 +177,8 @@ fn predict(a: &PredictArgs) -> Result<()> {
         .check()?;
     let bytes = std::fs::read(&a.model)
         .with_context(|| format!("cannot read the model {}", a.model.display()))?;
-    let file = decode(&bytes)
+    let payload = dslv_types::unseal(&a.model, &bytes)?;
+    let file = decode(payload)
         .with_context(|| format!("{} is not a valid `dslv svr fit` model", a.model.display()))?;
     let mut x = read_columns(&a.csv, &file.features)?;
     if file.scale == Scale::Minmax {

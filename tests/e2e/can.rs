@@ -316,7 +316,11 @@ fn loopback_drive_fault_is_a_safety_stop_with_exit_code_3() {
             "NMT pre-operational sent",
         ],
     );
-    let t = Trajectory::read(&rec).expect("a stopped run's recording is complete");
+    // A run that did not complete keeps its samples under the partial name; the target
+    // is not created.
+    assert!(!rec.exists(), "the target appears only for a completed run");
+    let t = Trajectory::read(dslv_types::partial_path(&rec))
+        .expect("a stopped run's recording is complete");
     let end = t.samples.last().unwrap().t.0;
     assert!(end > 0.3 && end < 1.0, "recording ends at the fault: {end}");
 }

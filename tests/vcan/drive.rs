@@ -714,7 +714,9 @@ fn ctrl_c_stops_the_drives_safely() {
     // Every sample the gateway recorded before Ctrl-C is in the file. (How many there are
     // depends on the host: under TCG on a busy machine most cycles' feedback can arrive
     // late and count as missed, so the count is checked against the report, not a rate.)
-    let traj = Trajectory::read(rig.record()).expect("recording after Ctrl-C is complete");
+    // An interrupted run keeps its samples under the partial name (docs/formats.md).
+    let traj = Trajectory::read(dslv_types::partial_path(&rig.record()))
+        .expect("recording after Ctrl-C is complete");
     let recorded: usize = out
         .lines()
         .find_map(|l| l.strip_prefix("drive: recorded "))
@@ -745,7 +747,8 @@ fn fault_stops_safely(test: &str, fault: &str, kinds: &[&str]) -> (Rig, String) 
         assert_safe_stop(&frames, node, from);
     }
     // The recording up to the fault is intact.
-    let traj = Trajectory::read(rig.record()).expect("recording after a safety stop");
+    let traj = Trajectory::read(dslv_types::partial_path(&rig.record()))
+        .expect("recording after a safety stop");
     assert!(traj.len() >= 5, "samples before the fault: {}", traj.len());
     (rig, out)
 }

@@ -632,8 +632,18 @@ impl MotionModel {
             origin: origin.to_string(),
             reason,
         };
-        let header: FileHeader =
-            rmp_serde::from_slice(bytes).map_err(|e| corrupt(format!("not a model file: {e}")))?;
+        if bytes.starts_with(b"DSLVTRAJ") {
+            return Err(corrupt(
+                "this is a trajectory (dataset) file, not a model: give the file `dslv train -o` wrote"
+                    .into(),
+            ));
+        }
+        let header: FileHeader = rmp_serde::from_slice(bytes).map_err(|_| {
+            corrupt(
+                "not a dslv model file (it does not decode as MessagePack with a model header)"
+                    .into(),
+            )
+        })?;
         if header.format.as_deref() != Some(MODEL_FORMAT) {
             return Err(corrupt(format!(
                 "format is {:?}, expected {MODEL_FORMAT:?}",
@@ -680,7 +690,8 @@ impl MotionModel {
 
     /// Writes the model atomically (a temporary file in the same folder, then renamed).
     pub fn save(&self, path: &Path) -> Result<(), SvrError> {
-        let bytes = self.to_bytes()?;
+        // Sealed with a CRC-32 (dslv_types::seal), checked by `load`.
+        let bytes = dslv_types::seal(self.to_bytes()?);
         // The workspace's one atomic write: a failed write removes its temporary file.
         dslv_types::write_atomic(path, &bytes).map_err(|e| match e {
             TypesError::Io { path, source, .. } => SvrError::Io { path, source },
@@ -700,7 +711,11 @@ impl MotionModel {
             path: path.to_path_buf(),
             source,
         })?;
-        Self::from_bytes(&bytes, &path.display().to_string())
+        let payload = dslv_types::unseal(path, &bytes).map_err(|e| SvrError::ModelDecode {
+            origin: path.display().to_string(),
+            reason: e.to_string(),
+        })?;
+        Self::from_bytes(payload, &path.display().to_string())
     }
 }
 
@@ -832,6 +847,29 @@ pub(crate) mod tests {
             }
         }
         assert!(back.was_trained_on(tr));
+    }
+
+    /// A model file with 20 bytes changed is refused, naming the file, instead of
+    /// predicting other numbers; a dataset given as a model says what it is.
+    #[test]
+    fn a_changed_model_file_is_refused_by_its_checksum() {
+        let (model, _) = MotionModel::train(&runs(), &tiny_config(), &mut |_| {}).unwrap();
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("m.msgpack");
+        model.save(&path).unwrap();
+        let mut bytes = std::fs::read(&path).unwrap();
+        let n = bytes.len();
+        for k in 0..20 {
+            bytes[n / 2 + 3 * k] ^= 0x01;
+        }
+        std::fs::write(&path, &bytes).unwrap();
+        let e = MotionModel::load(&path).unwrap_err().to_string();
+        assert!(e.contains("checksum") && e.contains("m.msgpack"), "{e}");
+        let e = MotionModel::from_bytes(b"DSLVTRAJ\x02", "run.msgpack")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("trajectory"), "{e}");
+        assert!(!e.contains("struct"), "no serde internals: {e}");
     }
 
     /// A save that fails (here: the target is a directory, so the final rename fails)

@@ -45,6 +45,7 @@ mod error;
 mod expr;
 mod files;
 mod msgpack;
+mod seal;
 mod state;
 mod trajectory;
 mod units;
@@ -57,6 +58,7 @@ pub use error::TypesError;
 pub use expr::{DriveExpr, ExprError, step, step5};
 pub use files::{Format, write_atomic};
 pub use msgpack::{TRAJECTORY_MAGIC, TrajectoryWriter, TruncatedTail, partial_path};
+pub use seal::{SEAL_MAGIC, seal, unseal};
 pub use state::{DriveForces, VehicleState};
 pub use trajectory::{
     ColumnRange, Gap, OLDEST_READABLE_FORMAT_VERSION, PoseSource, Sample, Source,

@@ -314,6 +314,10 @@ pub struct DriveReport {
     pub device_names: Vec<String>,
     /// Rated torques read from the drives (0x6076) \[mN·m\], left then right.
     pub rated_torque_mnm: [u32; 2],
+    /// Where `run_drive` left the recording: the `--record` target when the run completed,
+    /// its `NAME.partial.msgpack` otherwise (the target keeps what it held before). `None`
+    /// from a bare [`Gateway`], which records nothing.
+    pub recorded_to: Option<std::path::PathBuf>,
 }
 
 /// The gateway's phase, for diagnostics.

@@ -235,12 +235,20 @@ pub async fn run_drive<B: CanBus>(
     }
     // The stop sequence's last frames are still queued on an asynchronous bus.
     bus.flush(STOP_FLUSH_TIMEOUT).await;
-    let written = writer.finish().map_err(rec_err)?;
     let mut report = gw.take_report().ok_or_else(|| CanError::Record {
         path: opts.record.display().to_string(),
         reason: "gateway ended without a report".into(),
     })?;
+    // Only a run that completed replaces the target; a stopped or interrupted one keeps
+    // its samples under the partial name and leaves an older target as it was.
+    let (path, written) = if matches!(report.reason, StopReason::Completed) {
+        let n = writer.finish().map_err(rec_err)?;
+        (opts.record.clone(), n)
+    } else {
+        writer.keep_partial().map_err(rec_err)?
+    };
     report.samples = written as u64;
+    report.recorded_to = Some(path);
     report.stop_log.extend(notes);
     let stats = bus.stats();
     if stats.dropped > 0 {

@@ -502,6 +502,7 @@ impl Gateway {
             stop_log,
             device_names: self.drives.iter().map(|d| d.name.clone()).collect(),
             rated_torque_mnm: [self.drives[0].rated_mnm, self.drives[1].rated_mnm],
+            recorded_to: None,
         });
     }
 }
