@@ -3,10 +3,13 @@
 
 use std::path::PathBuf;
 
-use anyhow::{Context, Result};
+use anyhow::{Context, Result, bail};
 use dslv_svr::{EvalBlock, MotionModel, comparison_table, evaluate};
 
 use crate::cli::files::{self, FilePlan};
+
+/// The fewest one-step pairs a block is scored on: with one, MSE ratios and R² are 0/0.
+const MIN_PAIRS: usize = 2;
 
 /// Arguments of `dslv evaluate`.
 #[derive(Debug, clap::Args)]
@@ -75,6 +78,18 @@ pub fn run(a: Args) -> Result<()> {
         let e = evaluate(&model, &trajectories, block)
             .context(files::runs_context(&a.data, "--resample"))
             .with_context(|| format!("cannot evaluate {}", path.display()))?;
+        if e.pairs < MIN_PAIRS {
+            bail!(
+                "{}: the {} block of the --data runs has {} one-step pair(s): too few to score \
+                 (at least {MIN_PAIRS}); use --block whole, or a longer run",
+                path.display(),
+                match block {
+                    EvalBlock::Test => "test",
+                    EvalBlock::Whole => "whole",
+                },
+                e.pairs
+            );
+        }
         evaluations.push((label(path), e));
     }
     match evaluations.as_slice() {

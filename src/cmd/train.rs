@@ -128,6 +128,13 @@ pub fn run(a: Args) -> Result<()> {
     model
         .save(&a.output)
         .with_context(|| format!("cannot write the model {}", a.output.display()))?;
+    for m in report.states.iter().filter(|m| m.n_support == 0) {
+        tracing::warn!(
+            "the {} model has no support vectors: its target varies less than epsilon over the \
+             training block (constant data?), so it predicts a constant",
+            m.target
+        );
+    }
     print!("{}", summary(&report));
     cli::wrote(&a.output);
     if let Some(path) = &a.report {

@@ -112,8 +112,10 @@ pub enum CanError {
 /// A CAN bus failed: the transport layer's errors.
 #[derive(Debug, thiserror::Error)]
 pub enum TransportError {
-    /// The `--bus` value is not `loopback` or `socketcan:IFACE`.
-    #[error("bus {0:?} is not `loopback` or `socketcan:IFACE`")]
+    /// The `--bus` value is not `loopback` or `socketcan:IFACE` (with a valid name).
+    #[error(
+        "bus {0:?} is not `loopback` or `socketcan:IFACE` (IFACE: 1 to 15 letters, digits, '_', '-' or '.')"
+    )]
     InvalidBusSpec(String),
     /// The operating system's CAN socket failed.
     #[error("CAN interface {iface}: {source}")]

@@ -280,14 +280,23 @@ impl std::fmt::Display for Evaluation {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         writeln!(
             f,
-            "{} block, {} trajectories, {} one-step pairs, features {:?}",
+            "{} block, {} {}, {} one-step pairs, {} features",
             match self.block {
                 EvalBlock::Test => "test",
                 EvalBlock::Whole => "whole",
             },
             self.trajectories,
+            if self.trajectories == 1 {
+                "trajectory"
+            } else {
+                "trajectories"
+            },
             self.pairs,
-            self.features
+            match self.features {
+                FeatureSet::Paper => "the paper's (raw state and forces -> next state)",
+                FeatureSet::Increments =>
+                    "increment (rotation-invariant inputs -> one-step changes)",
+            }
         )?;
         writeln!(f, "{}", header(false))?;
         for s in &self.states {

@@ -174,8 +174,8 @@ impl FaultSpec {
             None => (text, Duration::ZERO),
         };
         let (kind, side) = match head.split_once(':') {
-            Some((k, s)) => (k, s),
-            None => (head, "left"),
+            Some((k, s)) => (k, Some(s)),
+            None => (head, None),
         };
         let kind = FaultKind::ALL
             .into_iter()
@@ -188,9 +188,15 @@ impl FaultSpec {
                 ))
             })?;
         let side = match side {
-            "left" => Side::Left,
-            "right" => Side::Right,
-            s => return Err(err(format!("drive {s:?} is not left or right"))),
+            // A bus-off is the whole bus's, not one drive's: a side would mean nothing.
+            Some(s) if kind == FaultKind::BusOff => {
+                return Err(err(format!(
+                    "bus-off takes no drive (\":{s}\"): it is the whole bus's fault"
+                )));
+            }
+            None | Some("left") => Side::Left,
+            Some("right") => Side::Right,
+            Some(s) => return Err(err(format!("drive {s:?} is not left or right"))),
         };
         Ok(Self { kind, side, after })
     }

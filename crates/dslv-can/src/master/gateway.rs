@@ -721,7 +721,12 @@ impl Gateway {
         if self.halt.reason.is_some() || self.phase == Phase::Done {
             return;
         }
-        tracing::warn!("stopping: {reason}");
+        // A run that reached its duration ends normally: that is news, not a warning.
+        if matches!(reason, StopReason::Completed) {
+            tracing::info!("stopping: {reason}");
+        } else {
+            tracing::warn!("stopping: {reason}");
+        }
         self.emit_pending_sample();
         let enabled = matches!(self.phase, Phase::Enable | Phase::Run);
         self.halt.reason = Some(reason);

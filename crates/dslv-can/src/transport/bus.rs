@@ -291,6 +291,12 @@ impl BusSpec {
             return Ok(Self::Loopback);
         }
         match text.strip_prefix("socketcan:") {
+            Some(iface) if iface.len() >= 16 => Err(CanError::Transport(
+                TransportError::InvalidBusSpec(format!(
+                    "{text}: the interface name {iface:?} has {} characters; Linux allows at most 15",
+                    iface.len()
+                )),
+            )),
             Some(iface)
                 if !iface.is_empty()
                     && iface.len() < 16
