@@ -32,6 +32,10 @@ pub struct VehicleParameters {
     pub added_mass_kg: f64,
     /// Hydrodynamic added yaw inertia \[kg·m²\]. Default 0.
     pub added_yaw_inertia_kgm2: f64,
+    /// Height of the centre of mass above the track contact plane \[m\]: the lever of the
+    /// front/rear and side-to-side load transfer on a slope. Default 0.65, half the 1.3 m
+    /// hull height (the seed gives none).
+    pub cg_height_m: f64,
 }
 
 impl Default for VehicleParameters {
@@ -43,6 +47,7 @@ impl Default for VehicleParameters {
             submerged_weight_n: 490.5,
             added_mass_kg: 0.0,
             added_yaw_inertia_kgm2: 0.0,
+            cg_height_m: 0.65,
         }
     }
 }
@@ -362,6 +367,20 @@ impl IntegrationParameters {
     }
 }
 
+/// The ground the vehicle drives on: a plane, flat by default (the seed's assumption).
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TerrainParameters {
+    /// Inclination of the plane seafloor \[degrees\], 0..45. Default 0 (flat). The
+    /// along-slope component W sin α of the submerged weight pulls the hull downhill and the
+    /// normal load W cos α shifts towards the downhill shoes by the centre of mass's lever
+    /// `vehicle.cg_height_m`.
+    pub slope_deg: f64,
+    /// Direction of steepest ascent in the ground frame, counter-clockwise from +X
+    /// \[degrees\]. Default 0.
+    pub slope_azimuth_deg: f64,
+}
+
 /// Everything the simulator needs. `Default` is the seed paper's full-scale vehicle on the
 /// seed soil; every TOML section and key is optional and falls back to it.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
@@ -379,6 +398,8 @@ pub struct SimConfig {
     pub drive: DriveParameters,
     /// Step and sampling.
     pub integration: IntegrationParameters,
+    /// The ground's slope.
+    pub terrain: TerrainParameters,
     /// Seed of the soil strength variation field (unused while it is 0).
     pub seed: u64,
 }
@@ -415,6 +436,7 @@ impl SimConfig {
                 mass_kg: 200.0,
                 yaw_inertia_kgm2: 200.0 * (1.1 * 1.1 + 0.8 * 0.8) / 12.0,
                 submerged_weight_n: 490.5 / 8.0,
+                cg_height_m: 0.325,
                 ..full.vehicle
             },
             tracks: TrackParameters {
@@ -516,6 +538,20 @@ impl SimConfig {
         positive("vehicle.submerged_weight_n", v.submerged_weight_n)?;
         non_negative("vehicle.added_mass_kg", v.added_mass_kg)?;
         non_negative("vehicle.added_yaw_inertia_kgm2", v.added_yaw_inertia_kgm2)?;
+        non_negative("vehicle.cg_height_m", v.cg_height_m)?;
+        let g = &self.terrain;
+        check(
+            "terrain.slope_deg",
+            g.slope_deg,
+            (0.0..45.0).contains(&g.slope_deg),
+            "an angle in [0, 45) degrees",
+        )?;
+        check(
+            "terrain.slope_azimuth_deg",
+            g.slope_azimuth_deg,
+            true,
+            "a finite angle",
+        )?;
         let t = &self.tracks;
         positive("tracks.contact_length_m", t.contact_length_m)?;
         positive("tracks.shoe_width_m", t.shoe_width_m)?;

@@ -25,8 +25,8 @@ mod simulator;
 mod validation;
 
 pub use config::{
-    DriveParameters, IntegrationParameters, ShearModel, SimConfig, SoilParameters, TrackParameters,
-    VehicleParameters, WaterParameters,
+    DriveParameters, IntegrationParameters, ShearModel, SimConfig, SoilParameters,
+    TerrainParameters, TrackParameters, VehicleParameters, WaterParameters,
 };
 pub use error::SimError;
 pub use run::{simulate, simulate_each, trajectory_meta};

@@ -75,6 +75,8 @@ pub(crate) struct EnergyLedger {
     pub drag: f64,
     /// Work done by the current force on the vehicle.
     pub current: f64,
+    /// Work done by the along-slope pull of the submerged weight (zero on the flat).
+    pub gravity: f64,
     /// Work of the rig that holds belt speeds (zero when the belts are driven).
     pub rig: f64,
 }
@@ -131,6 +133,9 @@ struct Track {
     shear_prev: Vec<Shear>,
     /// Body-frame soil forces on the stations in the last step \[N\].
     force: Vec<[f64; 2]>,
+    /// Normal pressure under each station \[Pa\] (uniform on the flat; shifted by the load
+    /// transfer on a slope).
+    pressure: Vec<f64>,
     /// Sum of the longitudinal soil forces in the last step \[N\].
     traction: f64,
     drive: f64,
@@ -162,6 +167,15 @@ struct Derived {
     drag_constant: f64,
     yaw_drag_constant: f64,
     current_force: [f64; 2],
+    /// Along-slope pull of the submerged weight, ground frame \[N\] (zero on the flat).
+    slope_force: [f64; 2],
+    /// Normal load W cos α \[N\] and the centre of mass's height \[m\].
+    normal_load: f64,
+    cg_height: f64,
+    half_length: f64,
+    centre_distance: f64,
+    shoe_width: f64,
+    soil: crate::config::SoilParameters,
     water_velocity: [f64; 2],
     variation: f64,
     variation_cell: f64,
@@ -276,6 +290,20 @@ impl Derived {
             internal_viscous: t.internal_damping_n_per_mps,
             drag_constant: cfg.water.drag_constant(),
             yaw_drag_constant: cfg.water.yaw_drag_nms2,
+            slope_force: {
+                let (a, az) = (
+                    cfg.terrain.slope_deg.to_radians(),
+                    cfg.terrain.slope_azimuth_deg.to_radians(),
+                );
+                let f = cfg.vehicle.submerged_weight_n * a.sin();
+                [-f * az.cos(), -f * az.sin()]
+            },
+            normal_load: cfg.vehicle.submerged_weight_n * cfg.terrain.slope_deg.to_radians().cos(),
+            cg_height: cfg.vehicle.cg_height_m,
+            half_length,
+            centre_distance: t.centre_distance_m,
+            shoe_width: t.shoe_width_m,
+            soil: s.clone(),
             current_force: [
                 cfg.water.current_force_n * cd,
                 cfg.water.current_force_n * sd,
@@ -309,7 +337,8 @@ impl Derived {
                 let j = track.j[k];
                 let jm = (j[0] * j[0] + j[1] * j[1]).sqrt();
                 if jm > 0.0 {
-                    let tau_max = self.strength(x, track.y, kin.pos, kin.s, kin.c);
+                    let tau_max =
+                        self.strength(x, track.y, track.pressure[k], kin.pos, kin.s, kin.c);
                     let mag =
                         tau_max * self.station_area * (1.0 - (-jm / self.shear_modulus).exp());
                     [-mag * j[0] / jm, -self.lateral_factor * mag * j[1] / jm]
@@ -323,7 +352,14 @@ impl Derived {
         let gy = kin.v + kin.omega_n * x;
         let gm = (gx * gx + gy * gy).sqrt();
         if gm > 0.0 {
-            let rc = self.compaction_per_station * smooth_sign(gm);
+            let per_station = if self.slope_force == [0.0, 0.0] {
+                self.compaction_per_station
+            } else {
+                self.soil
+                    .compaction_resistance(track.pressure[k], self.shoe_width)
+                    / self.n as f64
+            };
+            let rc = per_station * smooth_sign(gm);
             f[0] -= rc * gx / gm;
             f[1] -= rc * gy / gm;
         }
@@ -333,8 +369,8 @@ impl Derived {
     /// Mohr–Coulomb strength c + p tan φ \[Pa\] under the station at body-frame (x, y)
     /// \[m\] with the hull at `pos`, heading (sin, cos) = (`s`, `c`): scaled by the strength
     /// variation field at the station's ground point.
-    fn strength(&self, x: f64, y: f64, pos: [f64; 2], s: f64, c: f64) -> f64 {
-        let base = self.cohesion + self.pressure * self.tan_phi;
+    fn strength(&self, x: f64, y: f64, p: f64, pos: [f64; 2], s: f64, c: f64) -> f64 {
+        let base = self.cohesion + p * self.tan_phi;
         if self.variation > 0.0 {
             let w = to_world(c, s, [x, y]);
             self.strength_factor(pos[0] + w[0], pos[1] + w[1]) * base
@@ -482,6 +518,7 @@ impl Simulator {
             shear: vec![Shear::default(); d.n],
             shear_prev: vec![Shear::default(); d.n],
             force: vec![[0.0; 2]; d.n],
+            pressure: vec![d.pressure; d.n],
             traction: 0.0,
             drive: 0.0,
             slip: 0.0,
@@ -676,6 +713,31 @@ impl Simulator {
             v: _,
         } = kin;
 
+        // On a slope the normal load W cos α shifts towards the downhill shoes: the
+        // along-slope pull acts at the centre of mass, `cg_height` above the contact plane,
+        // so the pressure's centroid moves by e = h·g/N along and across the hull (a linear
+        // distribution along each track; stations that would lift carry nothing).
+        if self.d.slope_force != [0.0, 0.0] {
+            let d = &self.d;
+            let g = [
+                c * d.slope_force[0] + s * d.slope_force[1],
+                -s * d.slope_force[0] + c * d.slope_force[1],
+            ];
+            let e = [
+                d.cg_height * g[0] / d.normal_load,
+                d.cg_height * g[1] / d.normal_load,
+            ];
+            let l = 2.0 * d.half_length;
+            for track in &mut self.tracks {
+                let side = if track.y > 0.0 { 1.0 } else { -1.0 };
+                let load = d.normal_load * (0.5 + side * e[1] / d.centre_distance);
+                for k in 0..d.n {
+                    let share = (1.0 + 12.0 * e[0] * d.station_x[k] / (l * l)).max(0.0);
+                    track.pressure[k] = (load * share / d.n as f64).max(0.0) / d.station_area;
+                }
+            }
+        }
+
         // rapier keeps user forces and torques across steps: clear them first.
         for h in self.shoes.iter().chain(std::iter::once(&self.hull)) {
             let b = &mut self.world.bodies[*h];
@@ -750,6 +812,10 @@ impl Simulator {
         let yaw_drag = -d.yaw_drag_constant * omega_n.abs() * omega_n;
         let hull = &mut self.world.bodies[self.hull];
         hull.add_force(v2(drag[0] + current[0], drag[1] + current[1]), false);
+        let gravity = d.slope_force;
+        if gravity != [0.0, 0.0] {
+            hull.add_force(v2(gravity[0], gravity[1]), false);
+        }
         hull.add_torque(yaw_drag as f32, false);
 
         self.world.step();
@@ -844,7 +910,7 @@ impl Simulator {
                         (u_new - omega_new * track.y - vt) * dt,
                         (v_new + omega_new * x) * dt,
                     ];
-                    let tau_max = d.strength(x, track.y, pos_new, sn, cn);
+                    let tau_max = d.strength(x, track.y, track.pressure[k], pos_new, sn, cn);
                     track.shear[k] = d.shear_response(carried, delta, tau_max);
                 }
                 let ground = u_new - omega_new * track.y;
@@ -873,6 +939,7 @@ impl Simulator {
         self.energy.soil -= (soil_vehicle + soil_belt) * dt;
         self.energy.drag += (drag[0] * vm[0] + drag[1] * vm[1] + yaw_drag * om) * dt;
         self.energy.current += (current[0] * vm[0] + current[1] * vm[1]) * dt;
+        self.energy.gravity += (gravity[0] * vm[0] + gravity[1] * vm[1]) * dt;
 
         let st = self.state();
         let speed = (st.vx.0 * st.vx.0 + st.vy.0 * st.vy.0).sqrt();
@@ -947,10 +1014,13 @@ impl Simulator {
         [self.tracks[0].traction, self.tracks[1].traction]
     }
 
-    /// Normal load on every station \[N\] (the planar model carries the submerged weight evenly).
+    /// Normal load on every station \[N\] (even on the flat; shifted downhill on a slope).
     #[cfg(test)]
     pub(crate) fn normal_loads(&self) -> Vec<f64> {
-        vec![self.d.pressure * self.d.station_area; 2 * self.d.n]
+        self.tracks
+            .iter()
+            .flat_map(|t| t.pressure.iter().map(|p| p * self.d.station_area))
+            .collect()
     }
 
     /// The work ledger so far.

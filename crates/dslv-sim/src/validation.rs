@@ -865,3 +865,57 @@ fn parked_vehicle_settles_under_the_current_and_the_start_up_rocking_decays() {
     );
     assert!(vx < START_UP_STD_MAX_MPS, "start-up: vx std {vx} m/s");
 }
+
+/// Issue 14, validation 5: on a 10° plane slope, driving straight up at a constant sprocket
+/// speed needs more track force than on the flat by the along-slope weight W sin α
+/// (85.2 N); driving across it, the vehicle drifts downhill. The normal load moves to the
+/// rear shoes going up (load transfer by the centre of mass's height).
+#[test]
+fn ten_degree_slope_costs_w_sin_alpha_uphill_and_drifts_the_vehicle_downhill_across() {
+    /// Issue 14's tolerance on the extra force.
+    const SLOPE_REL_TOL: f64 = 0.30;
+    /// Least downhill drift over 30 s across the slope \[m\] (measured 3.33 m with the
+    /// displacement model and its 0.025 lateral factor, 7.5 mm with the sliding-velocity
+    /// model and the soil's isotropic strength: 85 N against 2336 N).
+    const DRIFT_MIN_M: f64 = 0.005;
+    let v = 0.2;
+    let degps = (v / 0.15f64).to_degrees();
+    for base in [quiet(), wong(quiet())] {
+        let total = |c: &SimConfig| {
+            let [fl, fr, _] = held_means(c, speeds(v, v), 20.0, 30.0);
+            fl + fr
+        };
+        let mut up = base.clone();
+        up.terrain.slope_deg = 10.0;
+        let want = up.vehicle.submerged_weight_n * 10f64.to_radians().sin();
+        assert!(rel_err(want, 85.17) < 1e-3, "{want}");
+        let extra = total(&up) - total(&base);
+        eprintln!(
+            "slope ({:?}): extra force {extra} N vs W sin 10° = {want} N",
+            base.soil.shear_model
+        );
+        assert!(
+            rel_err(extra, want) < SLOPE_REL_TOL,
+            "{:?}: extra {extra} N vs {want} N",
+            base.soil.shear_model
+        );
+        let mut sim = Simulator::new(&up).expect("sim");
+        sim.step(speeds(0.0, 0.0)).expect("step");
+        let loads = sim.normal_loads();
+        let (front, rear) = (loads[0], loads[base.tracks.shoes_per_track - 1]);
+        assert!(
+            rear > front,
+            "load moves to the rear uphill: {front} / {rear} N"
+        );
+        let mut across = up.clone();
+        across.terrain.slope_azimuth_deg = 90.0;
+        let d = format!("{degps}");
+        let traj = run(&across, &d, &d, 30.0);
+        let y = traj.samples.last().expect("samples").state.y.0;
+        eprintln!(
+            "slope ({:?}): across, y after 30 s {y} m",
+            base.soil.shear_model
+        );
+        assert!(y < -DRIFT_MIN_M, "{:?}: y {y} m", base.soil.shear_model);
+    }
+}
