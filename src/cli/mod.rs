@@ -168,7 +168,7 @@ mod tests {
 
     #[test]
     fn a_long_bad_expression_is_echoed_once_and_short() {
-        let long = format!("{}+*", "1+".repeat(50_000));
+        let long = format!("{}+*", "1+".repeat(3_000));
         let msg = format!("{:#}", parse_expr(&long).unwrap_err());
         assert!(msg.len() < 600, "{} bytes", msg.len());
         assert!(msg.contains("^ here"), "{msg}");

@@ -275,6 +275,29 @@ pub enum SdoReply {
     },
 }
 
+impl SdoReply {
+    /// The reply in words, for error messages: `an upload reply for 0x1001:00`, ...
+    pub fn describe(&self) -> String {
+        match self {
+            Self::DownloadAck { index, subindex } => {
+                format!("a write confirmation for 0x{index:04X}:{subindex:02X}")
+            }
+            Self::Upload {
+                index, subindex, ..
+            } => format!("a read reply for 0x{index:04X}:{subindex:02X}"),
+            Self::UploadSegmented {
+                index, subindex, ..
+            } => format!("a segmented read reply for 0x{index:04X}:{subindex:02X}"),
+            Self::UploadSegment { .. } => "a read segment".to_string(),
+            Self::Abort {
+                index,
+                subindex,
+                code,
+            } => format!("an abort ({code}) for 0x{index:04X}:{subindex:02X}"),
+        }
+    }
+}
+
 fn mux(d: &[u8]) -> (u16, u8) {
     (u16::from_le_bytes([d[1], d[2]]), d[3])
 }

@@ -34,6 +34,16 @@ pub(crate) enum SdoOp {
 }
 
 impl SdoOp {
+    /// The request in words: `a read of 0x6041:00`, `a write of 0x6060:00`.
+    pub(crate) fn describe(&self) -> String {
+        match self {
+            Self::Read { index, subindex } => format!("a read of 0x{index:04X}:{subindex:02X}"),
+            Self::Write {
+                index, subindex, ..
+            } => format!("a write of 0x{index:04X}:{subindex:02X}"),
+        }
+    }
+
     /// Write a U8/I8.
     pub(crate) fn write_u8(index: u16, subindex: u8, v: u8) -> Self {
         Self::Write {
@@ -344,7 +354,10 @@ impl SdoClient {
                     done: None,
                 }
             }
-            (other, _, _) => self.protocol_error(op, format!("{other:?} does not answer {op:?}")),
+            (other, _, _) => self.protocol_error(
+                op,
+                format!("{} does not answer {}", other.describe(), op.describe()),
+            ),
         }
     }
 
