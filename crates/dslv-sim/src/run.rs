@@ -101,9 +101,16 @@ pub fn simulate_each(
             step += 1;
         }
         on_sample(
-            &sample(&sim, step as f64 * dt)?,
+            &sample(&sim, sample_time(step, dt))?,
             i as f64 / n_samples as f64,
         )?;
     }
     Ok(())
+}
+
+/// The time of the sample after `step` steps of `dt` \[s\], rounded to the nanosecond so
+/// that it prints and reads back as the decimal it stands for (`19.4`, not the
+/// `19.400000000000002` of `3880 × 0.005`). The simulator's own clock is not changed.
+fn sample_time(step: u64, dt: f64) -> f64 {
+    (step as f64 * dt * 1e9).round() / 1e9
 }
