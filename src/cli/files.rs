@@ -155,13 +155,19 @@ fn check_location(o: &Output) -> Result<()> {
         _ => Path::new("."),
     };
     match std::fs::metadata(parent) {
-        Ok(m) if m.is_dir() => {}
-        Ok(_) => bail!(
+        Ok(m) if !m.is_dir() => bail!(
             "{} {}: {} is not a folder",
             o.flag,
             o.path.display(),
             parent.display()
         ),
+        Ok(m) if m.permissions().readonly() => bail!(
+            "{} {}: the folder {} is read-only",
+            o.flag,
+            o.path.display(),
+            parent.display()
+        ),
+        Ok(_) => {}
         Err(_) => bail!(
             "{} {}: the folder {} does not exist; create it first (mkdir -p {})",
             o.flag,
@@ -169,14 +175,6 @@ fn check_location(o: &Output) -> Result<()> {
             parent.display(),
             parent.display()
         ),
-    }
-    if std::fs::metadata(parent).is_ok_and(|m| m.permissions().readonly()) {
-        bail!(
-            "{} {}: the folder {} is read-only",
-            o.flag,
-            o.path.display(),
-            parent.display()
-        );
     }
     Ok(())
 }

@@ -52,16 +52,13 @@ pub struct Args {
     pub export_pairs: Option<PathBuf>,
 }
 
-/// Reads and validates a training configuration.
+/// The training configuration of `--config` (`TrainConfig::load`: read, parsed and
+/// validated), or the honest default.
 pub fn load_config(path: Option<&Path>) -> Result<TrainConfig> {
     match path {
         None => Ok(TrainConfig::default()),
-        Some(p) => {
-            let text = std::fs::read_to_string(p)
-                .with_context(|| format!("cannot read the configuration {}", p.display()))?;
-            TrainConfig::from_toml(&text)
-                .with_context(|| format!("invalid training configuration {}", p.display()))
-        }
+        Some(p) => TrainConfig::load(p)
+            .with_context(|| format!("invalid training configuration {}", p.display())),
     }
 }
 
