@@ -594,6 +594,7 @@ mod tests {
                     right: Newtons(-500.0 * (7.0 * t).sin()),
                 },
                 tracks: None,
+                command: None,
             });
         }
         tr

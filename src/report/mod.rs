@@ -229,6 +229,7 @@ pub(crate) mod testing {
                     right: Newtons(80.0),
                 },
                 tracks: None,
+                command: None,
             });
             truth.push(s);
             times.push(t);

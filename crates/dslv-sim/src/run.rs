@@ -91,6 +91,7 @@ pub fn simulate_each(
             state: sim.state(),
             drive,
             tracks: Some(sim.tracks()),
+            command: None,
         })
     };
     on_sample(&sample(&sim, 0.0)?, if n_samples == 0 { 1.0 } else { 0.0 })?;

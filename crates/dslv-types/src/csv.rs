@@ -487,6 +487,7 @@ pub(crate) fn decode_with_sidecar(
                 right: Newtons(base[8]),
             },
             tracks,
+            command: None,
         });
     }
     Ok(Trajectory { meta, samples })
@@ -526,6 +527,7 @@ mod tests {
                         left: tel,
                         right: tel,
                     }),
+                    command: None,
                 }
             })
             .collect();

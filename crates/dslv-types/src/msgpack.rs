@@ -489,6 +489,7 @@ mod tests {
                 left: tel,
                 right: tel,
             }),
+            command: None,
         }
     }
 
@@ -823,6 +824,7 @@ mod tests {
                         left: tel(&v[..4]),
                         right: tel(&v[4..]),
                     }),
+                    command: None,
                 }
             })
     }

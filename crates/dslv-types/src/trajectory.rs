@@ -3,6 +3,7 @@
 use serde::{Deserialize, Serialize};
 
 use crate::csv::{CSV_COLUMNS, TRACK_COLUMNS};
+use crate::drive::TrackCommand;
 use crate::error::TypesError;
 use crate::state::{DriveForces, VehicleState};
 use crate::units::{Metres, MetresPerSecond, Radians, Seconds};
@@ -49,6 +50,10 @@ pub struct Sample {
     pub drive: DriveForces,
     /// Per-track telemetry, where the source provides it.
     pub tracks: Option<TrackPair>,
+    /// What the tracks were commanded at `t` (forces in N, or belt speeds in m/s), where
+    /// the source records it (format version 3; absent in older files).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub command: Option<TrackCommand>,
 }
 
 /// How a vehicle recording obtained its pose.
@@ -311,6 +316,23 @@ fn lerp_sample(a: &Sample, b: &Sample, t: f64) -> Sample {
             right: crate::units::Newtons(lerp(a.drive.right.0, b.drive.right.0, u)),
         },
         tracks,
+        // Commands are interpolated like the forces when both ends hold the same kind;
+        // otherwise the earlier command holds (a mode change is a step).
+        command: match (a.command, b.command) {
+            (Some(TrackCommand::Forces(p)), Some(TrackCommand::Forces(q))) => {
+                Some(TrackCommand::Forces(DriveForces {
+                    left: crate::units::Newtons(lerp(p.left.0, q.left.0, u)),
+                    right: crate::units::Newtons(lerp(p.right.0, q.right.0, u)),
+                }))
+            }
+            (Some(TrackCommand::BeltSpeeds(p)), Some(TrackCommand::BeltSpeeds(q))) => {
+                Some(TrackCommand::BeltSpeeds(crate::drive::BeltSpeeds {
+                    left: MetresPerSecond(lerp(p.left.0, q.left.0, u)),
+                    right: MetresPerSecond(lerp(p.right.0, q.right.0, u)),
+                }))
+            }
+            (c, _) => c,
+        },
     }
 }
 
@@ -481,6 +503,7 @@ mod tests {
                         right: Newtons(80.0),
                     },
                     tracks: None,
+                    command: None,
                 })
                 .collect(),
         }

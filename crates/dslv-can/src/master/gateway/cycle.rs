@@ -318,6 +318,7 @@ impl Gateway {
             state,
             drive,
             tracks: Some(TrackPair { left, right }),
+            command: None,
         });
     }
 }
