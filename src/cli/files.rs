@@ -31,6 +31,8 @@ pub const MSGPACK: &[&str] = &["msgpack"];
 pub const CSV: &[&str] = &["csv"];
 /// Extensions of a TOML output.
 pub const TOML: &[&str] = &["toml"];
+/// Extensions of a JSON output.
+pub const JSON: &[&str] = &["json"];
 /// Extensions of a trajectory output (the format follows the extension).
 pub const TRAJECTORY: &[&str] = &["msgpack", "csv"];
 

@@ -4,7 +4,7 @@ use std::fmt::Write as _;
 use std::path::PathBuf;
 
 use anyhow::{Context, Result, bail};
-use dslv_svr::MotionModel;
+use dslv_svr::{AnyModel, OneStepModel};
 use dslv_types::Trajectory;
 
 use crate::cli;
@@ -13,7 +13,7 @@ use crate::cli::files::{self, FilePlan};
 /// Arguments of `dslv predict`.
 #[derive(Debug, clap::Args)]
 pub struct Args {
-    /// A model written by `dslv train`.
+    /// A model written by `dslv train` (any --kind).
     #[arg(long, value_name = "MODEL")]
     pub model: PathBuf,
     /// The trajectory whose drives (and, for one-step predictions, states) are used.
@@ -49,13 +49,14 @@ pub fn run(a: Args) -> Result<()> {
         .input("--data", &a.data)
         .output("-o", &a.output, files::CSV, "the predictions (CSV)")
         .check()?;
-    let model = MotionModel::load(&a.model)
+    let model = AnyModel::load(&a.model)
         .with_context(|| format!("cannot load the model {}", a.model.display()))?;
+    let model = model.as_model();
     let step = a.resample.then(|| model.sample_interval_s());
     let tr = files::read_trajectories(std::slice::from_ref(&a.data), step, a.recover)?
         .pop()
         .context("no trajectory read")?;
-    let csv = predictions_csv(&model, &tr, a.free_run)
+    let csv = predictions_csv(model, &tr, a.free_run)
         .with_context(|| format!("cannot predict along {}", a.data.display()))?;
     files::write_atomic(&a.output, csv.as_bytes())?;
     eprintln!(
@@ -68,10 +69,17 @@ pub fn run(a: Args) -> Result<()> {
 }
 
 /// The predictions of `model` along `tr` as CSV text.
-pub fn predictions_csv(model: &MotionModel, tr: &Trajectory, free_run: bool) -> Result<String> {
+pub fn predictions_csv(
+    model: &dyn OneStepModel,
+    tr: &Trajectory,
+    free_run: bool,
+) -> Result<String> {
     let Some(first) = tr.samples.first() else {
         bail!("the trajectory has no samples");
     };
+    model.check_inputs(std::slice::from_ref(tr))?;
+    let features = model.features();
+    let input = |s: &dslv_types::Sample| features.drive_input(s).unwrap_or([f64::NAN; 2]);
     if let Some(w) = tr.samples.windows(2).find(|w| {
         let dt = w[1].t.0 - w[0].t.0;
         let off = (dt - model.sample_interval_s()).abs();
@@ -88,13 +96,13 @@ pub fn predictions_csv(model: &MotionModel, tr: &Trajectory, free_run: bool) -> 
     let states = if free_run {
         let drives: Vec<_> = tr.samples[..tr.samples.len() - 1]
             .iter()
-            .map(|s| s.drive)
+            .map(input)
             .collect();
         model.free_run(&first.state, &drives)
     } else {
         tr.samples
             .windows(2)
-            .map(|w| model.predict_next(&w[0].state, &w[0].drive))
+            .map(|w| model.predict_next(&w[0].state, input(&w[0])))
             .collect()
     };
     if let Some((k, _)) = states.iter().enumerate().find(|(_, s)| !s.is_finite()) {

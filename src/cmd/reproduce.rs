@@ -498,21 +498,21 @@ fn fold_notes(config: &TrainConfig, trajectory: &Trajectory) -> Vec<String> {
 /// One-step predictions over the whole run and a free run over the test block.
 fn traces(model: &MotionModel, trajectory: &Trajectory, train_fraction: f64) -> Traces {
     let s = &trajectory.samples;
+    let features = model.features();
+    // Training checked that every sample has the model's input.
+    let input = |x: &dslv_types::Sample| features.drive_input(x).unwrap_or([f64::NAN; 2]);
     let n = s.len();
     let times: Vec<f64> = s.iter().map(|x| x.t.0).collect();
     let truth: Vec<[f64; 6]> = s.iter().map(|x| x.state.to_array()).collect();
     let mut one_step = vec![[f64::NAN; 6]; n];
     for (slot, prev) in one_step.iter_mut().skip(1).zip(s) {
-        *slot = model.predict_next(&prev.state, &prev.drive).to_array();
+        *slot = model.predict_next(&prev.state, input(prev)).to_array();
     }
     let split = dslv_svr::split_index(n, train_fraction);
     let mut free_run = Vec::new();
     if let Some(first) = s.get(split) {
         free_run.push((first.t.0, first.state.to_array()));
-        let drives: Vec<_> = s[split..n.saturating_sub(1)]
-            .iter()
-            .map(|x| x.drive)
-            .collect();
+        let drives: Vec<_> = s[split..n.saturating_sub(1)].iter().map(input).collect();
         let states = model.free_run(&first.state, &drives);
         free_run.extend(
             times[split + 1..]

@@ -1,10 +1,13 @@
-//! `dslv train`: learn a six-SVR motion model from trajectories with PSO.
+//! `dslv train`: learn a six-SVR motion model from trajectories with PSO, or identify one
+//! of the physics baselines (ICR kinematics, ARX) from the same data.
 
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 use anyhow::{Context, Result};
-use dslv_svr::{MotionModel, TrainConfig, TrainReport};
+use dslv_svr::{
+    AnyModel, ArxModel, BaselineReport, IcrModel, ModelKind, MotionModel, TrainConfig, TrainReport,
+};
 use indicatif::{ProgressBar, ProgressStyle};
 
 use crate::cli;
@@ -23,6 +26,14 @@ pub struct Args {
     /// (configs/train/default.toml). Use configs/train/paper.toml for the seed's method.
     #[arg(long, value_name = "TOML")]
     pub config: Option<PathBuf>,
+    /// Which model: `svr` (six ε-SVRs tuned by the search of --config), `icr` (the
+    /// tracked-vehicle kinematic model with instantaneous centres of rotation and a
+    /// ground-frame drift, identified by least squares; needs speed-commanded runs) or
+    /// `arx` (a linear model of the config's features, least squares). All three are
+    /// trained on the same training blocks (`train_fraction` of --config) and read by
+    /// evaluate, predict and track alike.
+    #[arg(long, value_enum, default_value = "svr")]
+    pub kind: Kind,
     /// Where to write the model (MessagePack).
     #[arg(short = 'o', long = "output", value_name = "MODEL")]
     pub output: PathBuf,
@@ -50,6 +61,27 @@ pub struct Args {
     /// other tools, see scripts/bench-pso).
     #[arg(long, value_name = "CSV")]
     pub export_pairs: Option<PathBuf>,
+}
+
+/// The model kinds of `--kind`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Kind {
+    /// Six ε-SVRs, hyperparameters by PSO (or the config's search).
+    Svr,
+    /// ICR kinematic model, least squares.
+    Icr,
+    /// Linear model of the features, least squares.
+    Arx,
+}
+
+impl Kind {
+    fn kind(self) -> ModelKind {
+        match self {
+            Self::Svr => ModelKind::Svr,
+            Self::Icr => ModelKind::Icr,
+            Self::Arx => ModelKind::Arx,
+        }
+    }
 }
 
 /// The training configuration of `--config` (`TrainConfig::load`: read, parsed and
@@ -95,6 +127,9 @@ pub fn run(a: Args) -> Result<()> {
         files::write_atomic(path, csv.as_bytes())?;
         cli::wrote(path);
         return Ok(());
+    }
+    if a.kind != Kind::Svr {
+        return run_baseline(&a, &trajectories, &config, &pool);
     }
     let total = 6 * (config.pso.iterations as u64 + 1);
     let bar = ProgressBar::new(total);
@@ -142,10 +177,66 @@ pub fn run(a: Args) -> Result<()> {
     Ok(())
 }
 
+/// `dslv train --kind icr|arx`: identify, save, summarise.
+fn run_baseline(
+    a: &Args,
+    trajectories: &[dslv_types::Trajectory],
+    config: &TrainConfig,
+    pool: &rayon::ThreadPool,
+) -> Result<()> {
+    let fraction = config.train_fraction;
+    let (model, report) = pool
+        .install(|| match a.kind {
+            Kind::Icr => {
+                IcrModel::identify(trajectories, fraction).map(|(m, r)| (AnyModel::Icr(m), r))
+            }
+            _ => ArxModel::fit(trajectories, config.features, fraction)
+                .map(|(m, r)| (AnyModel::Arx(m), r)),
+        })
+        .context(files::runs_context(&a.data, "--resample-s S"))
+        .with_context(|| format!("cannot identify the {} model", a.kind.kind()))?;
+    model
+        .save(&a.output)
+        .with_context(|| format!("cannot write the model {}", a.output.display()))?;
+    print!("{}", baseline_summary(&report));
+    cli::wrote(&a.output);
+    if let Some(path) = &a.report {
+        let text = toml::to_string(&report).context("cannot encode the training report")?;
+        files::write_atomic(path, text.as_bytes())?;
+        cli::wrote(path);
+    }
+    Ok(())
+}
+
+/// The summary printed after identifying a baseline.
+pub fn baseline_summary(r: &BaselineReport) -> String {
+    let mut s = format!(
+        "{} model ({} inputs) identified on {} {}, {} rows, {:.2} s\n",
+        r.kind,
+        r.features.name(),
+        r.trajectories,
+        if r.trajectories == 1 {
+            "trajectory"
+        } else {
+            "trajectories"
+        },
+        r.rows,
+        r.elapsed_s
+    );
+    for (name, v) in &r.parameters {
+        s.push_str(&format!("  {name:<14} {v:>12.5}\n"));
+    }
+    s.push_str("residual RMS (SI units):\n");
+    for (name, v) in &r.residual_rms {
+        s.push_str(&format!("  {name:<14} {v:>12.4e}\n"));
+    }
+    s
+}
+
 /// The per-model summary printed after training.
 pub fn summary(r: &TrainReport) -> String {
     let mut s = format!(
-        "trained on {} {}, {} training pairs (dt {} s), {} threads, {:.1} s\n",
+        "trained on {} {}, {} training pairs (dt {} s), {} features, {} threads, {:.1} s\n",
         r.trajectories,
         if r.trajectories == 1 {
             "trajectory"
@@ -154,6 +245,7 @@ pub fn summary(r: &TrainReport) -> String {
         },
         r.training_pairs,
         cli::fmt_seconds(r.sample_interval_s),
+        r.features.name(),
         r.threads,
         r.elapsed_s
     );

@@ -199,6 +199,49 @@ pub enum SvrError {
         /// The version this build reads.
         supported: u32,
     },
+    /// A sample lacks the drive input the model takes (a recorded command for the
+    /// `commands` feature set), or holds a command of the other mode.
+    #[error(
+        "trajectory {trajectory}, sample {index} {problem}: {feature} models take the recorded track commands (record them with dslv simulate or dslv drive of this version, or train with features = \"forces\")"
+    )]
+    MissingInput {
+        /// Index of the trajectory.
+        trajectory: usize,
+        /// Index of the sample.
+        index: usize,
+        /// What is wrong with it.
+        problem: String,
+        /// The feature set's name.
+        feature: &'static str,
+    },
+    /// The data is commanded in another mode than the model was trained on.
+    #[error(
+        "the runs are commanded in {found}, the model was trained on runs commanded in {expected}"
+    )]
+    CommandModeMismatch {
+        /// What the model takes.
+        expected: &'static str,
+        /// What the data holds.
+        found: &'static str,
+    },
+    /// A physics baseline cannot be identified from the data.
+    #[error("cannot identify the {kind} model: {reason}")]
+    Unidentifiable {
+        /// The model kind (`icr`, `arx`).
+        kind: &'static str,
+        /// Why.
+        reason: String,
+    },
+    /// A model file holds another kind of model than asked for.
+    #[error("{origin} holds a motion model of kind {found}, expected {expected}")]
+    WrongModelKind {
+        /// The file.
+        origin: String,
+        /// The kind it holds.
+        found: &'static str,
+        /// The kind asked for.
+        expected: &'static str,
+    },
     /// Encoding a model failed.
     #[error("cannot encode the motion model: {reason}")]
     ModelEncode {

@@ -1,5 +1,7 @@
-//! Honest evaluation of a motion model on the test block: one-step MSE and R² per state in
-//! physical units (the seed's Tables 2–4), skill against persistence, and free-run fit.
+//! Honest evaluation of a motion model on the test block or on whole runs it never saw:
+//! one-step MSE and R² per state in physical units (the seed's Tables 2–4), skill against
+//! persistence, free-run fit %, and the free-run position and heading errors after 10, 30
+//! and 60 s that dead reckoning between navigation fixes needs.
 
 use std::fmt::Write as _;
 
@@ -8,11 +10,41 @@ use serde::{Deserialize, Serialize};
 
 use crate::SvrError;
 use crate::features::{FeatureSet, wrap_angle};
-use crate::motion::MotionModel;
+use crate::model::{ModelKind, OneStepModel};
 use crate::pipeline::{self, SET_INTERVAL_TOL};
 
-/// The free-run horizons reported besides the whole block \[steps\].
+/// The free-run horizons of the fit % besides the whole block \[steps\].
 pub const HORIZONS: [usize; 3] = [10, 50, 200];
+
+/// The horizons of the free-run position and heading errors \[s\].
+pub const POSE_HORIZONS_S: [f64; 3] = [10.0, 30.0, 60.0];
+
+/// Free runs for the pose errors start every this many seconds of the evaluated block,
+/// each from the recorded state there (windows of the longer horizons overlap).
+pub const POSE_WINDOW_STRIDE_S: f64 = 10.0;
+
+/// Free-run pose error at one horizon, over windows started from recorded states.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct PoseError {
+    /// The horizon \[s\].
+    pub horizon_s: f64,
+    /// Windows pooled (0 when the block is shorter than the horizon).
+    pub windows: usize,
+    /// Median over windows of the distance between predicted and recorded position at
+    /// the horizon \[m\] (`None` without a window; infinite where a run diverged).
+    pub position_median_m: Option<f64>,
+    /// The worst window's position error \[m\].
+    pub position_max_m: Option<f64>,
+    /// Median over windows of |predicted − recorded heading| at the horizon, wrapped \[°\].
+    pub heading_median_deg: Option<f64>,
+    /// The worst window's heading error \[°\].
+    pub heading_max_deg: Option<f64>,
+    /// The same median position error for persistence (the vehicle assumed to stay where
+    /// the window starts): the distance it really covered \[m\].
+    pub persistence_position_median_m: Option<f64>,
+    /// The same median heading error for persistence \[°\].
+    pub persistence_heading_median_deg: Option<f64>,
+}
 
 /// SI unit of each state, in [`VehicleState::NAMES`] order.
 const UNITS: [&str; 6] = ["m", "m", "rad", "m/s", "m/s", "rad/s"];
@@ -66,6 +98,8 @@ pub struct StateScore {
 /// The evaluation of a model on some trajectories.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Evaluation {
+    /// The kind of model evaluated.
+    pub kind: ModelKind,
     /// Which samples were evaluated.
     pub block: EvalBlock,
     /// The model's feature set.
@@ -76,6 +110,8 @@ pub struct Evaluation {
     pub pairs: usize,
     /// Scores per state, in [`VehicleState::NAMES`] order.
     pub states: Vec<StateScore>,
+    /// Free-run pose errors at [`POSE_HORIZONS_S`].
+    pub pose: Vec<PoseError>,
 }
 
 /// Sums behind a fit %.
@@ -99,17 +135,78 @@ fn fit_percent(sse: f64, sst: f64) -> Option<f64> {
     (sst > 0.0).then(|| 100.0 * (1.0 - (sse / sst).sqrt()))
 }
 
-/// Evaluates `model` on the `block` of every trajectory.
+/// The median of `v` (`None` when empty); NaN counts as infinitely bad.
+fn median(v: &mut [f64]) -> Option<f64> {
+    if v.is_empty() {
+        return None;
+    }
+    for x in v.iter_mut() {
+        if x.is_nan() {
+            *x = f64::INFINITY;
+        }
+    }
+    v.sort_by(f64::total_cmp);
+    let n = v.len();
+    Some(if n % 2 == 1 {
+        v[n / 2]
+    } else {
+        0.5 * (v[n / 2 - 1] + v[n / 2])
+    })
+}
+
+/// Position \[m\] and heading \[°\] errors of free runs over `horizon` steps started every
+/// `stride` steps of `s` (with their drive inputs `u`), and the same for persistence.
+#[derive(Default)]
+struct PoseSums {
+    pos: Vec<f64>,
+    head: Vec<f64>,
+    pos_hold: Vec<f64>,
+    head_hold: Vec<f64>,
+}
+
+fn pose_windows(
+    model: &dyn OneStepModel,
+    s: &[dslv_types::Sample],
+    u: &[[f64; 2]],
+    horizon: usize,
+    stride: usize,
+    acc: &mut PoseSums,
+) {
+    if horizon == 0 {
+        return;
+    }
+    let mut start = 0;
+    while start + horizon < s.len() {
+        let run = model.free_run(&s[start].state, &u[start..start + horizon]);
+        let end = &s[start + horizon].state;
+        let (p, q) = (run[horizon - 1], &s[start].state);
+        let dist = |a: &VehicleState, b: &VehicleState| (a.x.0 - b.x.0).hypot(a.y.0 - b.y.0);
+        let turn = |a: &VehicleState, b: &VehicleState| {
+            wrap_angle(a.theta.0 - b.theta.0).abs().to_degrees()
+        };
+        acc.pos.push(dist(&p, end));
+        acc.head.push(turn(&p, end));
+        acc.pos_hold.push(dist(q, end));
+        acc.head_hold.push(turn(q, end));
+        start += stride.max(1);
+    }
+}
+
+/// Evaluates `model` (of any kind) on the `block` of every trajectory.
 ///
 /// Errors: trajectories that are too short, not finite or unevenly sampled, sampled at
-/// another interval than the model's ([`SvrError::SampleIntervalMismatch`]), or with
-/// fewer than two samples in the block ([`SvrError::NotEnoughPairs`]).
+/// another interval than the model's ([`SvrError::SampleIntervalMismatch`]), without the
+/// drive inputs the model takes ([`SvrError::MissingInput`],
+/// [`SvrError::CommandModeMismatch`]), or with fewer than two samples in the block
+/// ([`SvrError::NotEnoughPairs`]).
 pub fn evaluate(
-    model: &MotionModel,
+    model: &dyn OneStepModel,
     trajectories: &[Trajectory],
     block: EvalBlock,
 ) -> Result<Evaluation, SvrError> {
     let dt = pipeline::check_trajectories(trajectories)?;
+    model.check_inputs(trajectories)?;
+    let features = model.features();
     let model_dt = model.sample_interval_s();
     if (dt - model_dt).abs() > SET_INTERVAL_TOL * model_dt {
         return Err(SvrError::SampleIntervalMismatch {
@@ -122,21 +219,36 @@ pub fn evaluate(
     let mut sse_persist = [0.0; 6];
     let mut truths: Vec<[f64; 6]> = Vec::new();
     let mut horizons: Vec<FitSums> = vec![FitSums::default(); HORIZONS.len() + 1];
+    let pose_steps: Vec<usize> = POSE_HORIZONS_S
+        .iter()
+        .map(|h| (h / model_dt).round() as usize)
+        .collect();
+    let stride = ((POSE_WINDOW_STRIDE_S / model_dt).round() as usize).max(1);
+    let mut pose: Vec<PoseSums> = POSE_HORIZONS_S
+        .iter()
+        .map(|_| PoseSums::default())
+        .collect();
     for tr in trajectories {
         let from = match block {
-            EvalBlock::Test => {
-                pipeline::split_index(tr.samples.len(), model.config().train_fraction)
-            }
+            EvalBlock::Test => pipeline::split_index(tr.samples.len(), model.train_fraction()),
             EvalBlock::Whole => 0,
         };
         let s = &tr.samples[from..];
         if s.len() < 2 {
             continue;
         }
-        for w in s.windows(2) {
+        // `check_inputs` made sure every sample has its input.
+        let u: Vec<[f64; 2]> = s
+            .iter()
+            .map(|x| features.drive_input(x).unwrap_or([f64::NAN; 2]))
+            .collect();
+        for (k, h) in pose_steps.iter().enumerate() {
+            pose_windows(model, s, &u, *h, stride, &mut pose[k]);
+        }
+        for (i, w) in s.windows(2).enumerate() {
             let now = w[0].state.to_array();
             let truth = w[1].state.to_array();
-            let pred = model.predict_next(&w[0].state, &w[0].drive).to_array();
+            let pred = model.predict_next(&w[0].state, u[i]).to_array();
             for j in 0..6 {
                 sse[j] += error(j, truth[j], pred[j]).powi(2);
                 sse_persist[j] += error(j, truth[j], now[j]).powi(2);
@@ -147,8 +259,7 @@ pub fn evaluate(
         for (k, h) in HORIZONS.iter().copied().chain([whole]).enumerate() {
             let mut start = 0;
             while start + h < s.len() {
-                let drives: Vec<_> = s[start..start + h].iter().map(|x| x.drive).collect();
-                let run = model.free_run(&s[start].state, &drives);
+                let run = model.free_run(&s[start].state, &u[start..start + h]);
                 let init = s[start].state.to_array();
                 let window: Vec<[f64; 6]> = s[start + 1..=start + h]
                     .iter()
@@ -213,12 +324,28 @@ pub fn evaluate(
             }
         })
         .collect();
+    let pose = POSE_HORIZONS_S
+        .iter()
+        .zip(pose.iter_mut())
+        .map(|(h, acc)| PoseError {
+            horizon_s: *h,
+            windows: acc.pos.len(),
+            position_max_m: acc.pos.iter().copied().reduce(f64::max),
+            heading_max_deg: acc.head.iter().copied().reduce(f64::max),
+            position_median_m: median(&mut acc.pos),
+            heading_median_deg: median(&mut acc.head),
+            persistence_position_median_m: median(&mut acc.pos_hold),
+            persistence_heading_median_deg: median(&mut acc.head_hold),
+        })
+        .collect();
     Ok(Evaluation {
+        kind: model.kind(),
         block,
-        features: model.features(),
+        features,
         trajectories: trajectories.len(),
         pairs: n,
         states,
+        pose,
     })
 }
 
@@ -294,16 +421,59 @@ impl std::fmt::Display for Evaluation {
             self.pairs,
             match self.features {
                 FeatureSet::Paper => "the paper's (raw state and forces -> next state)",
-                FeatureSet::Increments =>
-                    "increment (rotation-invariant inputs -> one-step changes)",
+                FeatureSet::Forces =>
+                    "force (rotation-invariant state and developed forces -> one-step changes)",
+                FeatureSet::Commands =>
+                    "command (rotation-invariant state and track commands -> one-step changes)",
             }
         )?;
         writeln!(f, "{}", header(false))?;
         for s in &self.states {
             writeln!(f, "{}", row(None, s))?;
         }
-        Ok(())
+        write!(f, "{}", pose_table(&[(self.kind.name(), self)]))
     }
+}
+
+fn opt(v: Option<f64>, digits: usize) -> String {
+    match v {
+        Some(v) if v.is_finite() => format!("{v:.digits$}"),
+        Some(_) => "inf".into(),
+        None => "n/a".into(),
+    }
+}
+
+/// The free-run pose errors of several evaluations, one row per evaluation and horizon:
+/// median and worst position error \[m\] and heading error \[°\], and persistence's.
+pub fn pose_table(evaluations: &[(&str, &Evaluation)]) -> String {
+    let mut out = format!(
+        "{:<12} {:>8} {:>7} {:>10} {:>9} {:>10} {:>9} {:>11}\n",
+        "model",
+        "horizon",
+        "windows",
+        "pos.med m",
+        "pos.max",
+        "head.med",
+        "head.max",
+        "persist.pos"
+    );
+    for (label, e) in evaluations {
+        let l: String = label.chars().take(12).collect();
+        for p in &e.pose {
+            let _ = writeln!(
+                out,
+                "{l:<12} {:>7}s {:>7} {:>10} {:>9} {:>9}° {:>8}° {:>11}",
+                p.horizon_s,
+                p.windows,
+                opt(p.position_median_m, 3),
+                opt(p.position_max_m, 3),
+                opt(p.heading_median_deg, 2),
+                opt(p.heading_max_deg, 2),
+                opt(p.persistence_position_median_m, 3),
+            );
+        }
+    }
+    out
 }
 
 /// Several evaluations side by side, state by state (for example the paper's method and
@@ -326,6 +496,7 @@ pub fn comparison_table(evaluations: &[(&str, &Evaluation)]) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::motion::MotionModel;
     use crate::motion::tests::{runs, tiny_config};
     use crate::pipeline::tests::skid_steer;
 

@@ -1,16 +1,19 @@
 //! What the six one-step models see and what they predict.
 //!
-//! Two feature sets:
+//! Three feature sets:
 //! - [`FeatureSet::Paper`]: the seed paper's equation 6. Inputs are the eight raw values
 //!   x, y, θ, vx, vy, ω, F_outer, F_inner at t; the six targets are the states at t + 1.
-//! - [`FeatureSet::Increments`] (the honest default): inputs are rotation-invariant,
+//! - [`FeatureSet::Forces`] (the honest default): inputs are rotation-invariant,
 //!   cos θ, sin θ, vx, vy, ω, F_left, F_right; targets are increments over one step:
 //!   the displacement in the body frame at t, the heading change wrapped into (−π, π], and
 //!   the changes of vx, vy and ω. A model of increments does not need x and y to stay inside
 //!   the training range, which a direct next-state model does (its free run collapses once
 //!   the vehicle leaves the training area).
+//! - [`FeatureSet::Commands`]: the same, with the two tracks' recorded commands (belt
+//!   speeds or forces) in place of the developed forces. [`FeatureChoice::Auto`], the
+//!   default, picks it for speed-commanded data.
 
-use dslv_types::{DriveForces, VehicleState};
+use dslv_types::{CommandMode, Sample, TrackCommand, Trajectory, VehicleState};
 use serde::{Deserialize, Serialize};
 
 /// Inputs and targets of the six one-step models.
@@ -19,18 +22,35 @@ use serde::{Deserialize, Serialize};
 pub enum FeatureSet {
     /// The seed paper's equation 6: 8 raw inputs → the next state.
     Paper,
-    /// Rotation-invariant inputs (cos θ, sin θ, vx, vy, ω, F_left, F_right) → one-step
-    /// increments (body-frame displacement, wrapped Δθ, Δvx, Δvy, Δω).
+    /// Rotation-invariant inputs (cos θ, sin θ, vx, vy, ω) and the two developed track
+    /// forces F_left, F_right → one-step increments (body-frame displacement, wrapped Δθ,
+    /// Δvx, Δvy, Δω). Called `increments` before commands were recorded; that name is
+    /// still read.
     #[default]
-    Increments,
+    #[serde(alias = "increments")]
+    Forces,
+    /// The same increments from the same rotation-invariant state inputs, but the drive
+    /// inputs are what the two tracks were *commanded* (belt speeds in m/s for a
+    /// speed-commanded vehicle, forces in N for a torque-commanded one), as recorded in
+    /// each sample's `command`. What a controller or a planner can set in advance.
+    Commands,
 }
 
 impl FeatureSet {
+    /// The name used in configs and files.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Paper => "paper",
+            Self::Forces => "forces",
+            Self::Commands => "commands",
+        }
+    }
+
     /// Number of model inputs.
     pub fn input_len(self) -> usize {
         match self {
             Self::Paper => 8,
-            Self::Increments => 7,
+            Self::Forces | Self::Commands => 7,
         }
     }
 
@@ -38,7 +58,7 @@ impl FeatureSet {
     pub fn input_names(self) -> &'static [&'static str] {
         match self {
             Self::Paper => &["x", "y", "theta", "vx", "vy", "omega", "f_outer", "f_inner"],
-            Self::Increments => &[
+            Self::Forces => &[
                 "cos_theta",
                 "sin_theta",
                 "vx",
@@ -47,6 +67,15 @@ impl FeatureSet {
                 "f_left",
                 "f_right",
             ],
+            Self::Commands => &[
+                "cos_theta",
+                "sin_theta",
+                "vx",
+                "vy",
+                "omega",
+                "cmd_left",
+                "cmd_right",
+            ],
         }
     }
 
@@ -54,35 +83,32 @@ impl FeatureSet {
     pub fn target_names(self) -> [&'static str; 6] {
         match self {
             Self::Paper => VehicleState::NAMES,
-            Self::Increments => ["dx_body", "dy_body", "dtheta", "dvx", "dvy", "domega"],
+            Self::Forces | Self::Commands => {
+                ["dx_body", "dy_body", "dtheta", "dvx", "dvy", "domega"]
+            }
         }
     }
 
-    /// The raw (unscaled) inputs at one instant, in SI units.
-    pub fn inputs(self, state: &VehicleState, drive: &DriveForces) -> Vec<f64> {
+    /// The two drive inputs `[left, right]` of a sample: its developed forces \[N\], or
+    /// for [`FeatureSet::Commands`] its recorded command (`None` when it has none).
+    pub fn drive_input(self, sample: &Sample) -> Option<[f64; 2]> {
+        match self {
+            Self::Paper | Self::Forces => Some([sample.drive.left.0, sample.drive.right.0]),
+            Self::Commands => sample.command.map(|c| c.values()),
+        }
+    }
+
+    /// The raw (unscaled) inputs at one instant, in SI units; `drive` is `[left, right]`
+    /// as [`FeatureSet::drive_input`] gives it.
+    pub fn inputs(self, state: &VehicleState, drive: [f64; 2]) -> Vec<f64> {
         let s = state.to_array();
         match self {
             // Equation 6 orders the forces outer, inner; in the paper's left turns the
             // inner track is the left one (see `DriveForces::from_inner_outer`).
-            Self::Paper => vec![
-                s[0],
-                s[1],
-                s[2],
-                s[3],
-                s[4],
-                s[5],
-                drive.right.0,
-                drive.left.0,
-            ],
-            Self::Increments => vec![
-                s[2].cos(),
-                s[2].sin(),
-                s[3],
-                s[4],
-                s[5],
-                drive.left.0,
-                drive.right.0,
-            ],
+            Self::Paper => vec![s[0], s[1], s[2], s[3], s[4], s[5], drive[1], drive[0]],
+            Self::Forces | Self::Commands => {
+                vec![s[2].cos(), s[2].sin(), s[3], s[4], s[5], drive[0], drive[1]]
+            }
         }
     }
 
@@ -90,7 +116,7 @@ impl FeatureSet {
     pub fn targets(self, now: &VehicleState, next: &VehicleState) -> [f64; 6] {
         match self {
             Self::Paper => next.to_array(),
-            Self::Increments => {
+            Self::Forces | Self::Commands => {
                 let a = now.to_array();
                 let b = next.to_array();
                 let (sin, cos) = a[2].sin_cos();
@@ -112,7 +138,7 @@ impl FeatureSet {
     pub fn next_state(self, now: &VehicleState, predicted: [f64; 6]) -> VehicleState {
         match self {
             Self::Paper => VehicleState::from_array(predicted),
-            Self::Increments => {
+            Self::Forces | Self::Commands => {
                 let a = now.to_array();
                 let (sin, cos) = a[2].sin_cos();
                 let [dxb, dyb, dth, dvx, dvy, dom] = predicted;
@@ -129,6 +155,89 @@ impl FeatureSet {
     }
 }
 
+/// The feature set a training config asks for: one of the [`FeatureSet`]s, or `auto`.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum FeatureChoice {
+    /// [`FeatureSet::Commands`] when every sample of every training run records a
+    /// belt-speed command (a speed-commanded vehicle: the forces there are only the
+    /// drives' answer to the commands), [`FeatureSet::Forces`] otherwise.
+    #[default]
+    Auto,
+    /// [`FeatureSet::Paper`].
+    Paper,
+    /// [`FeatureSet::Forces`] (also read as `increments`).
+    #[serde(alias = "increments")]
+    Forces,
+    /// [`FeatureSet::Commands`].
+    Commands,
+}
+
+impl FeatureChoice {
+    /// The feature set for these training runs.
+    pub fn resolve(self, trajectories: &[Trajectory]) -> FeatureSet {
+        match self {
+            Self::Paper => FeatureSet::Paper,
+            Self::Forces => FeatureSet::Forces,
+            Self::Commands => FeatureSet::Commands,
+            Self::Auto => {
+                let speeds = !trajectories.is_empty()
+                    && trajectories.iter().all(|t| {
+                        !t.samples.is_empty()
+                            && t.samples
+                                .iter()
+                                .all(|s| matches!(s.command, Some(TrackCommand::BeltSpeeds(_))))
+                    });
+                if speeds {
+                    FeatureSet::Commands
+                } else {
+                    FeatureSet::Forces
+                }
+            }
+        }
+    }
+
+    /// Names of the six targets (the same for `auto`, `forces` and `commands`).
+    pub fn target_names(self) -> [&'static str; 6] {
+        match self {
+            Self::Paper => FeatureSet::Paper.target_names(),
+            _ => FeatureSet::Forces.target_names(),
+        }
+    }
+}
+
+/// The command mode of a set of runs for [`FeatureSet::Commands`]: the mode every
+/// sample's command has. Errors name the first sample without a command, or of the other
+/// mode, as `(trajectory, sample, what)`.
+pub(crate) fn command_mode(
+    trajectories: &[Trajectory],
+) -> Result<Option<CommandMode>, (usize, usize, String)> {
+    let mut mode: Option<CommandMode> = None;
+    for (ti, t) in trajectories.iter().enumerate() {
+        for (i, s) in t.samples.iter().enumerate() {
+            let Some(c) = s.command else {
+                return Err((ti, i, "has no recorded command".into()));
+            };
+            match mode {
+                None => mode = Some(c.mode()),
+                Some(m) if m != c.mode() => {
+                    return Err((
+                        ti,
+                        i,
+                        format!(
+                            "is commanded in {} where earlier samples are commanded in {}",
+                            c.mode().quantity(),
+                            m.quantity()
+                        ),
+                    ));
+                }
+                Some(_) => {}
+            }
+        }
+    }
+    Ok(mode)
+}
+
 /// An angle difference wrapped into (−π, π] \[rad\].
 pub(crate) fn wrap_angle(a: f64) -> f64 {
     use std::f64::consts::{PI, TAU};
@@ -139,7 +248,7 @@ pub(crate) fn wrap_angle(a: f64) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use dslv_types::Newtons;
+    use dslv_types::{DriveForces, Newtons};
 
     const ROUND_TRIP_TOL: f64 = 1e-12;
 
@@ -151,8 +260,8 @@ mod tests {
     fn increments_round_trip_to_the_next_state() {
         let now = state([3.0, -2.0, 2.5, 0.3, -0.02, 0.05]);
         let next = state([3.02, -1.99, 2.51, 0.31, -0.021, 0.049]);
-        let t = FeatureSet::Increments.targets(&now, &next);
-        let back = FeatureSet::Increments.next_state(&now, t).to_array();
+        let t = FeatureSet::Forces.targets(&now, &next);
+        let back = FeatureSet::Forces.next_state(&now, t).to_array();
         for (a, b) in back.iter().zip(next.to_array()) {
             assert!((a - b).abs() < ROUND_TRIP_TOL, "{a} vs {b}");
         }
@@ -174,7 +283,7 @@ mod tests {
     fn heading_wrap_gives_a_small_increment() {
         let now = state([0.0, 0.0, 3.1, 0.0, 0.0, 0.0]);
         let next = state([0.0, 0.0, -3.1, 0.0, 0.0, 0.0]);
-        let dth = FeatureSet::Increments.targets(&now, &next)[2];
+        let dth = FeatureSet::Forces.targets(&now, &next)[2];
         assert!((dth - (2.0 * std::f64::consts::PI - 6.2)).abs() < ROUND_TRIP_TOL);
     }
 
@@ -185,7 +294,7 @@ mod tests {
             let now = state([1.0, 1.0, th, 0.2, 0.0, 0.1]);
             let (s, c) = th.sin_cos();
             let next = state([1.0 + 0.02 * c, 1.0 + 0.02 * s, th + 0.01, 0.21, 0.0, 0.1]);
-            FeatureSet::Increments.targets(&now, &next)
+            FeatureSet::Forces.targets(&now, &next)
         };
         for (a, b) in make(0.3).iter().zip(make(2.9)) {
             assert!((a - b).abs() < ROUND_TRIP_TOL);
@@ -195,14 +304,13 @@ mod tests {
     #[test]
     fn paper_inputs_order_outer_before_inner() {
         let d = DriveForces::from_inner_outer(Newtons(50.0), Newtons(80.0));
-        let x = FeatureSet::Paper.inputs(&VehicleState::default(), &d);
+        let u = [d.left.0, d.right.0];
+        let x = FeatureSet::Paper.inputs(&VehicleState::default(), u);
         assert_eq!(&x[6..], &[80.0, 50.0]);
         assert_eq!(x.len(), FeatureSet::Paper.input_len());
         assert_eq!(
-            FeatureSet::Increments
-                .inputs(&VehicleState::default(), &d)
-                .len(),
-            FeatureSet::Increments.input_len()
+            FeatureSet::Forces.inputs(&VehicleState::default(), u).len(),
+            FeatureSet::Forces.input_len()
         );
     }
 }

@@ -28,12 +28,14 @@
 //! # Ok::<(), dslv_svr::SvrError>(())
 //! ```
 
+mod baseline;
 mod bayes;
 mod error;
 mod eval;
 mod features;
 mod fitness;
 mod kernel;
+mod model;
 mod motion;
 mod pipeline;
 mod pso;
@@ -41,17 +43,23 @@ mod simd;
 mod smo;
 mod svr;
 
+pub use baseline::{ArxModel, BaselineReport, IcrModel};
 pub use bayes::BayesConfig;
 pub use error::SvrError;
 pub use eval::{
-    EvalBlock, Evaluation, FreeRunFit, HORIZONS, StateScore, comparison_table, evaluate,
+    EvalBlock, Evaluation, FreeRunFit, HORIZONS, POSE_HORIZONS_S, POSE_WINDOW_STRIDE_S, PoseError,
+    StateScore, comparison_table, evaluate, pose_table,
 };
-pub use features::FeatureSet;
+pub use features::{FeatureChoice, FeatureSet};
 pub use fitness::{FitnessMode, Hyperparameters, SearchBox, SearchMethod, SearchSpace};
 pub use kernel::{DEFAULT_CACHE_MB, Kernel, SquaredDistances};
+pub use model::{
+    AnyModel, MODEL_FORMAT, MODEL_FORMAT_VERSION, ModelKind, OLDEST_READABLE_MODEL_VERSION,
+    OneStepModel,
+};
 pub use motion::{
-    DataFingerprint, MODEL_FORMAT, MODEL_FORMAT_VERSION, MotionModel, SolverConfig, StateModel,
-    StateReport, TrainConfig, TrainProgress, TrainReport, training_pairs_csv,
+    DataFingerprint, MotionModel, SolverConfig, StateModel, StateReport, TrainConfig,
+    TrainProgress, TrainReport, training_pairs_csv,
 };
 pub use pipeline::{MinMaxScaler, Scaling, split_index};
 pub use pso::{

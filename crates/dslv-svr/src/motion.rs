@@ -5,23 +5,18 @@ use std::path::Path;
 use std::sync::atomic::Ordering;
 use std::time::Instant;
 
-use dslv_types::{DriveForces, Trajectory, TypesError, VehicleState};
+use dslv_types::{CommandMode, Trajectory, VehicleState};
 use serde::{Deserialize, Serialize};
 
 use crate::bayes::{Bayes, BayesConfig};
-use crate::features::FeatureSet;
+use crate::features::{FeatureChoice, FeatureSet};
 use crate::fitness::{
     FitnessMode, FoldData, Hyperparameters, SearchBox, SearchMethod, SvrObjective, Work,
 };
+use crate::model::{AnyModel, ModelKind, OneStepModel};
 use crate::pipeline::{self, MinMaxScaler, Scaling};
 use crate::pso::{PsoConfig, Swarm};
 use crate::{SquaredDistances, SvrError, SvrModel, SvrParams, fit_precomputed};
-
-/// The `format` field of a motion-model file.
-pub const MODEL_FORMAT: &str = "dslv-motion-model";
-
-/// The version of the motion-model file format written by this crate.
-pub const MODEL_FORMAT_VERSION: u32 = 1;
 
 /// The fewest pairs a fit may use (in any fold).
 const MIN_FIT_PAIRS: usize = 4;
@@ -70,8 +65,9 @@ impl Default for SolverConfig {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct TrainConfig {
-    /// Inputs and targets of the six models.
-    pub features: FeatureSet,
+    /// Inputs and targets of the six models (`auto`: the recorded commands for
+    /// speed-commanded runs, the developed forces otherwise).
+    pub features: FeatureChoice,
     /// Where the min-max scaling comes from.
     pub scaling: Scaling,
     /// Share of each trajectory's samples (from its start) in the training block; the
@@ -95,7 +91,7 @@ impl Default for TrainConfig {
     /// capped, a ring swarm of 40 particles for 30 iterations.
     fn default() -> Self {
         Self {
-            features: FeatureSet::Increments,
+            features: FeatureChoice::Auto,
             scaling: Scaling::TrainBlockQuartiles,
             train_fraction: 0.7,
             fitness: FitnessMode::default(),
@@ -114,7 +110,7 @@ impl TrainConfig {
     /// equation 17's inertia (see [`PsoConfig::paper`] for what the seed leaves open).
     pub fn paper() -> Self {
         Self {
-            features: FeatureSet::Paper,
+            features: FeatureChoice::Paper,
             scaling: Scaling::WholeSeries,
             train_fraction: 0.7,
             fitness: FitnessMode::TrainMse {},
@@ -242,14 +238,15 @@ pub fn training_pairs_csv(
     config: &TrainConfig,
 ) -> Result<String, SvrError> {
     config.validate()?;
+    let features = config.features.resolve(trajectories);
     let set = pipeline::training_set(
         trajectories,
-        config.features,
+        features,
         config.scaling,
         config.train_fraction,
     )?;
-    let mut out: Vec<&str> = config.features.input_names().to_vec();
-    out.extend(config.features.target_names());
+    let mut out: Vec<&str> = features.input_names().to_vec();
+    out.extend(features.target_names());
     let mut text = out.join(",");
     text.push('\n');
     for (i, row) in set.x.iter().enumerate() {
@@ -291,34 +288,35 @@ pub struct DataFingerprint {
     pub fnv1a64: String,
 }
 
+/// The fingerprints of training runs whose first `train_fraction` was trained on.
+pub(crate) fn fingerprints(
+    trajectories: &[Trajectory],
+    train_fraction: f64,
+) -> Vec<DataFingerprint> {
+    trajectories
+        .iter()
+        .map(|t| DataFingerprint {
+            scenario: t.meta.scenario.clone(),
+            samples: t.samples.len(),
+            train_samples: pipeline::split_index(t.samples.len(), train_fraction),
+            fnv1a64: format!("{:016x}", pipeline::fingerprint(t)),
+        })
+        .collect()
+}
+
 /// A learned one-step motion model: six ε-SVRs with their scalers.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct MotionModel {
     features: FeatureSet,
+    /// For the `commands` feature set: the mode of the training runs' commands.
+    #[serde(default)]
+    command_mode: Option<CommandMode>,
     sample_interval_s: f64,
     input_scaler: MinMaxScaler,
     target_scaler: MinMaxScaler,
     states: Vec<StateModel>,
     config: TrainConfig,
     training_data: Vec<DataFingerprint>,
-}
-
-#[derive(Serialize)]
-struct FileOut<'a> {
-    format: &'a str,
-    format_version: u32,
-    model: &'a MotionModel,
-}
-
-#[derive(Deserialize)]
-struct FileHeader {
-    format: Option<String>,
-    format_version: Option<u32>,
-}
-
-#[derive(Deserialize)]
-struct FileIn {
-    model: MotionModel,
 }
 
 /// What training reports after each swarm iteration of each state model.
@@ -372,6 +370,8 @@ pub struct StateReport {
 pub struct TrainReport {
     /// The configuration used.
     pub config: TrainConfig,
+    /// The feature set used (`config.features` resolved for the data).
+    pub features: FeatureSet,
     /// Trajectories trained on.
     pub trajectories: usize,
     /// Training pairs (all training blocks).
@@ -404,9 +404,10 @@ impl MotionModel {
     ) -> Result<(MotionModel, TrainReport), SvrError> {
         config.validate()?;
         let started = Instant::now();
+        let features = config.features.resolve(trajectories);
         let set = pipeline::training_set(
             trajectories,
-            config.features,
+            features,
             config.scaling,
             config.train_fraction,
         )?;
@@ -437,7 +438,7 @@ impl MotionModel {
         }
         let fold_data = FoldData::build(&folds, &set.x, &set.y, in_sample)?;
         let full = SquaredDistances::new(&set.x)?;
-        let names = config.features.target_names();
+        let names = features.target_names();
         let mut states = Vec::with_capacity(6);
         let mut reports = Vec::with_capacity(6);
         for (j, target) in names.iter().enumerate() {
@@ -517,17 +518,10 @@ impl MotionModel {
                 svr: fit.model,
             });
         }
-        let training_data = trajectories
-            .iter()
-            .map(|t| DataFingerprint {
-                scenario: t.meta.scenario.clone(),
-                samples: t.samples.len(),
-                train_samples: pipeline::split_index(t.samples.len(), config.train_fraction),
-                fnv1a64: format!("{:016x}", pipeline::fingerprint(t)),
-            })
-            .collect();
+        let training_data = fingerprints(trajectories, config.train_fraction);
         let model = MotionModel {
-            features: config.features,
+            features,
+            command_mode: set.command_mode,
             sample_interval_s: set.sample_interval,
             input_scaler: set.input_scaler,
             target_scaler: set.target_scaler,
@@ -537,6 +531,7 @@ impl MotionModel {
         };
         let report = TrainReport {
             config: config.clone(),
+            features,
             trajectories: trajectories.len(),
             training_pairs: set.pairs.len(),
             sample_interval_s: set.sample_interval,
@@ -547,8 +542,9 @@ impl MotionModel {
         Ok((model, report))
     }
 
-    /// The state one sampling interval after `state` under `drive`.
-    pub fn predict_next(&self, state: &VehicleState, drive: &DriveForces) -> VehicleState {
+    /// The state one sampling interval after `state` under the drive inputs `drive` =
+    /// `[left, right]` (what [`FeatureSet::drive_input`] takes from a sample).
+    pub fn predict_next(&self, state: &VehicleState, drive: [f64; 2]) -> VehicleState {
         let raw = self.features.inputs(state, drive);
         let x = self.input_scaler.scale_row(&raw);
         let targets: [f64; 6] = std::array::from_fn(|j| {
@@ -558,17 +554,10 @@ impl MotionModel {
         self.features.next_state(state, targets)
     }
 
-    /// Free run (recursive prediction): from `initial`, one state per drive, each
+    /// Free run (recursive prediction): from `initial`, one state per drive input, each
     /// predicted from the previous prediction. `drives[k]` acts during step k.
-    pub fn free_run(&self, initial: &VehicleState, drives: &[DriveForces]) -> Vec<VehicleState> {
-        let mut s = *initial;
-        drives
-            .iter()
-            .map(|d| {
-                s = self.predict_next(&s, d);
-                s
-            })
-            .collect()
+    pub fn free_run(&self, initial: &VehicleState, drives: &[[f64; 2]]) -> Vec<VehicleState> {
+        OneStepModel::free_run(self, initial, drives)
     }
 
     /// The feature set.
@@ -608,66 +597,35 @@ impl MotionModel {
 
     /// True when `trajectory` is one the model was trained on.
     pub fn was_trained_on(&self, trajectory: &Trajectory) -> bool {
-        let h = format!("{:016x}", pipeline::fingerprint(trajectory));
-        self.training_data
-            .iter()
-            .any(|d| d.fnv1a64 == h && d.samples == trajectory.samples.len())
+        OneStepModel::was_trained_on(self, trajectory)
     }
 
-    /// The model as MessagePack bytes (`format`, `format_version`, `model`).
+    /// The model as MessagePack bytes (see [`AnyModel::to_bytes`]).
     pub fn to_bytes(&self) -> Result<Vec<u8>, SvrError> {
-        rmp_serde::to_vec_named(&FileOut {
-            format: MODEL_FORMAT,
-            format_version: MODEL_FORMAT_VERSION,
-            model: self,
-        })
-        .map_err(|e| SvrError::ModelEncode {
-            reason: e.to_string(),
-        })
+        AnyModel::Svr(self.clone()).to_bytes()
     }
 
-    /// Reads a model from MessagePack bytes; `origin` names the source in errors.
+    /// Reads an SVR model from MessagePack bytes; `origin` names the source in errors.
+    ///
+    /// Errors: as [`AnyModel::from_bytes`], and [`SvrError::WrongModelKind`] for a
+    /// baseline's file.
     pub fn from_bytes(bytes: &[u8], origin: &str) -> Result<Self, SvrError> {
-        let corrupt = |reason: String| SvrError::ModelDecode {
-            origin: origin.to_string(),
-            reason,
-        };
-        if bytes.starts_with(b"DSLVTRAJ") {
-            return Err(corrupt(
-                "this is a trajectory (dataset) file, not a model: give the file `dslv train -o` wrote"
-                    .into(),
-            ));
+        Self::only_svr(AnyModel::from_bytes(bytes, origin)?, origin)
+    }
+
+    fn only_svr(m: AnyModel, origin: &str) -> Result<Self, SvrError> {
+        match m {
+            AnyModel::Svr(m) => Ok(m),
+            other => Err(SvrError::WrongModelKind {
+                origin: origin.to_string(),
+                found: other.kind().name(),
+                expected: ModelKind::Svr.name(),
+            }),
         }
-        let header: FileHeader = rmp_serde::from_slice(bytes).map_err(|_| {
-            corrupt(
-                "not a dslv model file (it does not decode as MessagePack with a model header)"
-                    .into(),
-            )
-        })?;
-        if header.format.as_deref() != Some(MODEL_FORMAT) {
-            return Err(corrupt(format!(
-                "format is {:?}, expected {MODEL_FORMAT:?}",
-                header.format.unwrap_or_default()
-            )));
-        }
-        match header.format_version {
-            Some(MODEL_FORMAT_VERSION) => {}
-            found => {
-                return Err(SvrError::ModelVersion {
-                    origin: origin.to_string(),
-                    found,
-                    supported: MODEL_FORMAT_VERSION,
-                });
-            }
-        }
-        let file: FileIn = rmp_serde::from_slice(bytes).map_err(|e| corrupt(e.to_string()))?;
-        let m = file.model;
-        m.check().map_err(corrupt)?;
-        Ok(m)
     }
 
     /// Internal consistency of a decoded model.
-    fn check(&self) -> Result<(), String> {
+    pub(crate) fn check(&self) -> Result<(), String> {
         let d = self.features.input_len();
         if self.states.len() != 6 {
             return Err(format!("{} state models, expected 6", self.states.len()));
@@ -682,40 +640,44 @@ impl MotionModel {
                 s.svr.n_features()
             ));
         }
-        if !(self.sample_interval_s.is_finite() && self.sample_interval_s > 0.0) {
-            return Err(format!("sample interval {} s", self.sample_interval_s));
-        }
         Ok(())
     }
 
-    /// Writes the model atomically (a temporary file in the same folder, then renamed).
+    /// Writes the model atomically (see [`AnyModel::save`]).
     pub fn save(&self, path: &Path) -> Result<(), SvrError> {
-        // Sealed with a CRC-32 (dslv_types::seal), checked by `load`.
-        let bytes = dslv_types::seal(self.to_bytes()?);
-        // The workspace's one atomic write: a failed write removes its temporary file.
-        dslv_types::write_atomic(path, &bytes).map_err(|e| match e {
-            TypesError::Io { path, source, .. } => SvrError::Io { path, source },
-            other => SvrError::Io {
-                path: path.to_path_buf(),
-                source: std::io::Error::other(other.to_string()),
-            },
-        })
+        AnyModel::Svr(self.clone()).save(path)
     }
 
-    /// Reads a model written by [`MotionModel::save`].
+    /// Reads an SVR model written by [`MotionModel::save`].
     ///
-    /// Errors: [`SvrError::Io`], [`SvrError::ModelDecode`] for a corrupt or foreign file,
-    /// [`SvrError::ModelVersion`] for another format version.
+    /// Errors: as [`AnyModel::load`], and [`SvrError::WrongModelKind`] for a baseline's
+    /// file.
     pub fn load(path: &Path) -> Result<Self, SvrError> {
-        let bytes = std::fs::read(path).map_err(|source| SvrError::Io {
-            path: path.to_path_buf(),
-            source,
-        })?;
-        let payload = dslv_types::unseal(path, &bytes).map_err(|e| SvrError::ModelDecode {
-            origin: path.display().to_string(),
-            reason: e.to_string(),
-        })?;
-        Self::from_bytes(payload, &path.display().to_string())
+        Self::only_svr(AnyModel::load(path)?, &path.display().to_string())
+    }
+}
+
+impl OneStepModel for MotionModel {
+    fn kind(&self) -> ModelKind {
+        ModelKind::Svr
+    }
+    fn features(&self) -> FeatureSet {
+        self.features
+    }
+    fn command_mode(&self) -> Option<CommandMode> {
+        self.command_mode
+    }
+    fn sample_interval_s(&self) -> f64 {
+        self.sample_interval_s
+    }
+    fn train_fraction(&self) -> f64 {
+        self.config.train_fraction
+    }
+    fn training_data(&self) -> &[DataFingerprint] {
+        &self.training_data
+    }
+    fn predict_next(&self, state: &VehicleState, drive: [f64; 2]) -> VehicleState {
+        MotionModel::predict_next(self, state, drive)
     }
 }
 
@@ -840,8 +802,12 @@ pub(crate) mod tests {
         assert_eq!(back, model);
         let tr = &runs()[0];
         for s in tr.samples.iter().step_by(7) {
-            let a = model.predict_next(&s.state, &s.drive).to_array();
-            let b = back.predict_next(&s.state, &s.drive).to_array();
+            let a = model
+                .predict_next(&s.state, [s.drive.left.0, s.drive.right.0])
+                .to_array();
+            let b = back
+                .predict_next(&s.state, [s.drive.left.0, s.drive.right.0])
+                .to_array();
             for (u, v) in a.iter().zip(b) {
                 assert_eq!(u.to_bits(), v.to_bits());
             }
@@ -907,7 +873,7 @@ pub(crate) mod tests {
             format_version: u32,
         }
         let future = rmp_serde::to_vec_named(&Future {
-            format: MODEL_FORMAT,
+            format: crate::MODEL_FORMAT,
             format_version: 99,
         })
         .unwrap();

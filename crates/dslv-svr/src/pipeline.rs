@@ -234,6 +234,40 @@ pub(crate) fn check_trajectories(trajectories: &[Trajectory]) -> Result<f64, Svr
     Ok(set_dt.unwrap_or(0.0))
 }
 
+/// Checks that every sample of every trajectory has the drive input `features` takes
+/// (for [`FeatureSet::Commands`]: a finite recorded command, all of one mode) and returns
+/// the command mode for `Commands`, `None` otherwise.
+pub(crate) fn check_inputs(
+    features: FeatureSet,
+    trajectories: &[Trajectory],
+) -> Result<Option<dslv_types::CommandMode>, SvrError> {
+    if features != FeatureSet::Commands {
+        return Ok(None);
+    }
+    let mode =
+        crate::features::command_mode(trajectories).map_err(|(trajectory, index, problem)| {
+            SvrError::MissingInput {
+                trajectory,
+                index,
+                problem,
+                feature: features.name(),
+            }
+        })?;
+    for (ti, t) in trajectories.iter().enumerate() {
+        if let Some(i) = t
+            .samples
+            .iter()
+            .position(|s| s.command.is_some_and(|c| !c.is_finite()))
+        {
+            return Err(SvrError::NonFiniteSample {
+                trajectory: ti,
+                index: i,
+            });
+        }
+    }
+    Ok(mode)
+}
+
 /// The raw pairs of samples `[from, to)` of one trajectory: pairs never leave the block,
 /// so no pair straddles the split or joins two trajectories.
 pub(crate) fn block_pairs(
@@ -250,11 +284,15 @@ pub(crate) fn block_pairs(
     tr.samples[from..to]
         .windows(2)
         .enumerate()
-        .map(|(k, w)| Pair {
-            trajectory,
-            index: from + k,
-            input: features.inputs(&w[0].state, &w[0].drive),
-            target: features.targets(&w[0].state, &w[1].state),
+        .filter_map(|(k, w)| {
+            // `check_inputs` has made sure every sample has its input.
+            let u = features.drive_input(&w[0])?;
+            Some(Pair {
+                trajectory,
+                index: from + k,
+                input: features.inputs(&w[0].state, u),
+                target: features.targets(&w[0].state, &w[1].state),
+            })
         })
         .collect()
 }
@@ -272,6 +310,8 @@ pub(crate) struct TrainingSet {
     pub y: [Vec<f64>; 6],
     /// The sampling interval \[s\].
     pub sample_interval: f64,
+    /// For the `commands` feature set: the mode of the runs' commands.
+    pub command_mode: Option<dslv_types::CommandMode>,
 }
 
 /// Builds the scaled training set of `trajectories`: the first `train_fraction` of each
@@ -283,6 +323,7 @@ pub(crate) fn training_set(
     train_fraction: f64,
 ) -> Result<TrainingSet, SvrError> {
     let sample_interval = check_trajectories(trajectories)?;
+    let command_mode = check_inputs(features, trajectories)?;
     let mut pairs = Vec::new();
     let mut all_pairs = Vec::new();
     for (ti, tr) in trajectories.iter().enumerate() {
@@ -332,6 +373,7 @@ pub(crate) fn training_set(
         x,
         y,
         sample_interval,
+        command_mode,
     })
 }
 
@@ -618,7 +660,7 @@ pub(crate) mod tests {
     fn folds_validate_after_they_fit() {
         let a = skid_steer(61, 0.1, 50.0, 80.0, 0.0);
         let b = skid_steer(41, 0.1, 50.0, 80.0, 0.0);
-        let set = training_set(&[a, b], FeatureSet::Increments, Scaling::TrainBlock, 0.99).unwrap();
+        let set = training_set(&[a, b], FeatureSet::Forces, Scaling::TrainBlock, 0.99).unwrap();
         for folds in [
             holdout_fold(&set.pairs, 0.25),
             forward_chaining_folds(&set.pairs, 3),

@@ -1,0 +1,603 @@
+//! The physics baselines a learned model must beat, identified from the same data by
+//! least squares:
+//!
+//! - [`IcrModel`]: the tracked-vehicle kinematic model with the instantaneous centres of
+//!   rotation (ICR) of the two treads and of the hull on one line parallel to the body y
+//!   axis (Martínez, Mandow, Morales, Pedraza, García-Cerezo, "Approximating kinematics for
+//!   tracked mobile robots", Int. J. Robotics Research 24(10), 2005), plus a constant
+//!   ground-frame drift for the current. Body frame x forward, y to the left; belt speeds
+//!   V_l, V_r:
+//!   vx = (V_r·y_l − V_l·y_r)/(y_l − y_r), vy = −ω·x_ICR, ω = (V_r − V_l)/(y_l − y_r).
+//!   Without slip y_l = B/2, y_r = −B/2, x_ICR = 0 ([`IcrModel::nominal`]: dead reckoning
+//!   on the commands).
+//! - [`ArxModel`]: a linear model of the learner's own features (one least-squares fit
+//!   per target, with an intercept).
+
+use std::time::Instant;
+
+use dslv_types::{CommandMode, Trajectory, VehicleState};
+use nalgebra::{DMatrix, DVector};
+use serde::{Deserialize, Serialize};
+
+use crate::SvrError;
+use crate::features::{FeatureChoice, FeatureSet};
+use crate::model::{ModelKind, OneStepModel};
+use crate::motion::{DataFingerprint, fingerprints};
+use crate::pipeline;
+
+/// The smallest ratio of singular values a least-squares problem may have before its
+/// unknowns count as not identified by the data.
+const MIN_CONDITION: f64 = 1e-10;
+
+/// How a baseline was identified.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct BaselineReport {
+    /// The model kind.
+    pub kind: ModelKind,
+    /// The feature set (drive inputs) used.
+    pub features: FeatureSet,
+    /// Trajectories identified on.
+    pub trajectories: usize,
+    /// Samples (ICR) or one-step pairs (ARX) in the training blocks.
+    pub rows: usize,
+    /// Root-mean-square residual of each fitted equation, in its SI unit, with its name.
+    pub residual_rms: Vec<(String, f64)>,
+    /// The identified parameters by name (ICR: y_left_m, y_right_m, x_icr_m, drift).
+    pub parameters: Vec<(String, f64)>,
+    /// Wall time \[s\].
+    pub elapsed_s: f64,
+}
+
+/// The tracked-vehicle ICR kinematic model with a ground-frame drift.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct IcrModel {
+    /// Body-frame y of the left tread's ICR \[m\] (B/2 without slip).
+    pub y_left_m: f64,
+    /// Body-frame y of the right tread's ICR \[m\] (−B/2 without slip).
+    pub y_right_m: f64,
+    /// Body-frame x of the ICRs' line \[m\] (0 without slip; its sign says where the
+    /// vehicle turns about, ahead of or behind the centre of mass).
+    pub x_icr_m: f64,
+    /// Ground-frame drift velocity \[m/s\] (X, Y): what the current adds to the kinematic
+    /// motion.
+    pub drift_mps: [f64; 2],
+    sample_interval_s: f64,
+    train_fraction: f64,
+    training_data: Vec<DataFingerprint>,
+}
+
+impl IcrModel {
+    /// Dead reckoning on the commanded belt speeds: no slip (ICRs at ±B/2 for a track
+    /// gauge `track_gauge_m`), no drift.
+    pub fn nominal(track_gauge_m: f64, sample_interval_s: f64) -> Self {
+        Self {
+            y_left_m: track_gauge_m / 2.0,
+            y_right_m: -track_gauge_m / 2.0,
+            x_icr_m: 0.0,
+            drift_mps: [0.0, 0.0],
+            sample_interval_s,
+            train_fraction: 0.0,
+            training_data: Vec::new(),
+        }
+    }
+
+    /// Identifies the ICR positions and the drift by least squares on the training blocks
+    /// (the first `train_fraction` of each run) of speed-commanded runs.
+    ///
+    /// Every pair of samples gives three equations linear in (y_l, y_r, x_ICR, d_X, d_Y),
+    /// from the commanded belt speeds of the first and the measured body velocities
+    /// (vx, vy, ω) and heading θ of the second:
+    /// vx − V_l = ω·y_l + c·d_X + s·d_Y, vx − V_r = ω·y_r + c·d_X + s·d_Y,
+    /// vy = −ω·x_ICR − s·d_X + c·d_Y (c = cos θ, s = sin θ).
+    ///
+    /// Errors: the data checks of training, [`SvrError::MissingInput`] without
+    /// belt-speed commands, [`SvrError::Unidentifiable`] when the runs do not turn (or
+    /// turn one way at one heading only) so the unknowns are not determined, or the
+    /// identified treads are in the wrong order.
+    pub fn identify(
+        trajectories: &[Trajectory],
+        train_fraction: f64,
+    ) -> Result<(IcrModel, BaselineReport), SvrError> {
+        let started = Instant::now();
+        check_fraction(train_fraction)?;
+        let dt = pipeline::check_trajectories(trajectories)?;
+        let mode = pipeline::check_inputs(FeatureSet::Commands, trajectories)?;
+        if mode != Some(CommandMode::Velocity) {
+            return Err(SvrError::Unidentifiable {
+                kind: "icr",
+                reason: "it needs runs commanded in belt speeds (the default speed reading), \
+                         these are commanded in track forces"
+                    .into(),
+            });
+        }
+        let mut rows: Vec<[f64; 6]> = Vec::new();
+        for t in trajectories {
+            let k = pipeline::split_index(t.samples.len(), train_fraction);
+            // The velocities a command produces show in the next sample: pair the
+            // command of sample i with the state of sample i + 1 (as `predict_next`
+            // maps them).
+            for w in t.samples[..k].windows(2) {
+                let Some(cmd) = w[0].command else { continue };
+                let [vl, vr] = cmd.values();
+                let st = &w[1].state;
+                let (sn, cs) = st.theta.0.sin_cos();
+                let w = st.omega.0;
+                rows.push([w, 0.0, 0.0, cs, sn, st.vx.0 - vl]);
+                rows.push([0.0, w, 0.0, cs, sn, st.vx.0 - vr]);
+                rows.push([0.0, 0.0, -w, -sn, cs, st.vy.0]);
+            }
+        }
+        let p = least_squares(&rows, 5, "icr")?;
+        let (y_l, y_r) = (p[0], p[1]);
+        if y_l - y_r <= 0.0 {
+            return Err(SvrError::Unidentifiable {
+                kind: "icr",
+                reason: format!(
+                    "the identified tread ICRs are in the wrong order (y_left {y_l:.4} m, \
+                     y_right {y_r:.4} m): the runs hold too little turning"
+                ),
+            });
+        }
+        let model = IcrModel {
+            y_left_m: y_l,
+            y_right_m: y_r,
+            x_icr_m: p[2],
+            drift_mps: [p[3], p[4]],
+            sample_interval_s: dt,
+            train_fraction,
+            training_data: fingerprints(trajectories, train_fraction),
+        };
+        let residual = |sel: usize| {
+            let r: Vec<f64> = rows
+                .iter()
+                .skip(sel)
+                .step_by(3)
+                .map(|r| r[..5].iter().zip(&p).map(|(a, b)| a * b).sum::<f64>() - r[5])
+                .collect();
+            (r.iter().map(|v| v * v).sum::<f64>() / r.len().max(1) as f64).sqrt()
+        };
+        let report = BaselineReport {
+            kind: ModelKind::Icr,
+            features: FeatureSet::Commands,
+            trajectories: trajectories.len(),
+            rows: rows.len() / 3,
+            residual_rms: vec![
+                ("vx_left_mps".into(), residual(0)),
+                ("vx_right_mps".into(), residual(1)),
+                ("vy_mps".into(), residual(2)),
+            ],
+            parameters: vec![
+                ("y_left_m".into(), model.y_left_m),
+                ("y_right_m".into(), model.y_right_m),
+                ("x_icr_m".into(), model.x_icr_m),
+                ("drift_x_mps".into(), model.drift_mps[0]),
+                ("drift_y_mps".into(), model.drift_mps[1]),
+            ],
+            elapsed_s: started.elapsed().as_secs_f64(),
+        };
+        Ok((model, report))
+    }
+
+    /// The effective track gauge y_l − y_r \[m\] (B without slip; larger with it).
+    pub fn effective_gauge_m(&self) -> f64 {
+        self.y_left_m - self.y_right_m
+    }
+
+    /// Body-frame velocities (vx, vy, ω) of the kinematic model for belt speeds
+    /// `[V_l, V_r]` \[m/s\], without the drift.
+    pub fn kinematic_velocity(&self, belts: [f64; 2]) -> [f64; 3] {
+        let [vl, vr] = belts;
+        let g = self.effective_gauge_m();
+        let w = (vr - vl) / g;
+        [
+            (vr * self.y_left_m - vl * self.y_right_m) / g,
+            -w * self.x_icr_m,
+            w,
+        ]
+    }
+
+    pub(crate) fn check(&self) -> Result<(), String> {
+        let all = [self.y_left_m, self.y_right_m, self.x_icr_m];
+        if !all.iter().chain(&self.drift_mps).all(|v| v.is_finite()) {
+            return Err("a parameter is not finite".into());
+        }
+        if self.effective_gauge_m() <= 0.0 {
+            return Err("the tread ICRs are in the wrong order".into());
+        }
+        Ok(())
+    }
+}
+
+impl OneStepModel for IcrModel {
+    fn kind(&self) -> ModelKind {
+        ModelKind::Icr
+    }
+    fn features(&self) -> FeatureSet {
+        FeatureSet::Commands
+    }
+    fn command_mode(&self) -> Option<CommandMode> {
+        Some(CommandMode::Velocity)
+    }
+    fn sample_interval_s(&self) -> f64 {
+        self.sample_interval_s
+    }
+    fn train_fraction(&self) -> f64 {
+        self.train_fraction
+    }
+    fn training_data(&self) -> &[DataFingerprint] {
+        &self.training_data
+    }
+
+    /// Integrates the kinematic velocities plus the drift over one step, the heading at
+    /// the step's midpoint; the next state's velocities are the model's own (kinematic
+    /// plus the drift seen in the new body frame).
+    fn predict_next(&self, state: &VehicleState, drive: [f64; 2]) -> VehicleState {
+        let dt = self.sample_interval_s;
+        let [vx, vy, w] = self.kinematic_velocity(drive);
+        let [dx, dy] = self.drift_mps;
+        let th = state.theta.0;
+        let (sm, cm) = (th + 0.5 * w * dt).sin_cos();
+        let th1 = th + w * dt;
+        let (s1, c1) = th1.sin_cos();
+        VehicleState::from_array([
+            state.x.0 + (vx * cm - vy * sm + dx) * dt,
+            state.y.0 + (vx * sm + vy * cm + dy) * dt,
+            th1,
+            vx + c1 * dx + s1 * dy,
+            vy - s1 * dx + c1 * dy,
+            w,
+        ])
+    }
+}
+
+/// A linear one-step model of the learner's features: each of the six targets of the
+/// feature set is an affine function of its inputs, fitted by least squares.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ArxModel {
+    features: FeatureSet,
+    command_mode: Option<CommandMode>,
+    /// Per target: one coefficient per input, then the intercept.
+    coefficients: Vec<Vec<f64>>,
+    sample_interval_s: f64,
+    train_fraction: f64,
+    training_data: Vec<DataFingerprint>,
+}
+
+impl ArxModel {
+    /// Fits the six targets of `features` (resolved like the SVR's) on the training
+    /// blocks of `trajectories`.
+    ///
+    /// Errors: the data checks of training, [`SvrError::Unidentifiable`] when an input
+    /// never varies (its coefficient is not determined).
+    pub fn fit(
+        trajectories: &[Trajectory],
+        features: FeatureChoice,
+        train_fraction: f64,
+    ) -> Result<(ArxModel, BaselineReport), SvrError> {
+        let started = Instant::now();
+        check_fraction(train_fraction)?;
+        let features = features.resolve(trajectories);
+        let set = pipeline::training_set(
+            trajectories,
+            features,
+            pipeline::Scaling::TrainBlock,
+            train_fraction,
+        )?;
+        if set.pairs.len() < features.input_len() + 2 {
+            return Err(SvrError::NotEnoughPairs {
+                what: "the training blocks".into(),
+                found: set.pairs.len(),
+                needed: features.input_len() + 2,
+            });
+        }
+        let d = features.input_len();
+        let mut coefficients = Vec::with_capacity(6);
+        let mut residual_rms = Vec::with_capacity(6);
+        for (j, name) in features.target_names().iter().enumerate() {
+            let rows: Vec<Vec<f64>> = set
+                .pairs
+                .iter()
+                .map(|p| {
+                    let mut r = p.input.clone();
+                    r.push(1.0);
+                    r.push(p.target[j]);
+                    r
+                })
+                .collect();
+            let w = least_squares(&rows, d + 1, "arx")?;
+            let rms = (rows
+                .iter()
+                .map(|r| {
+                    (r[..=d].iter().zip(&w).map(|(a, b)| a * b).sum::<f64>() - r[d + 1]).powi(2)
+                })
+                .sum::<f64>()
+                / rows.len() as f64)
+                .sqrt();
+            residual_rms.push((name.to_string(), rms));
+            coefficients.push(w);
+        }
+        let model = ArxModel {
+            features,
+            command_mode: set.command_mode,
+            coefficients,
+            sample_interval_s: set.sample_interval,
+            train_fraction,
+            training_data: fingerprints(trajectories, train_fraction),
+        };
+        let report = BaselineReport {
+            kind: ModelKind::Arx,
+            features,
+            trajectories: trajectories.len(),
+            rows: set.pairs.len(),
+            residual_rms,
+            parameters: Vec::new(),
+            elapsed_s: started.elapsed().as_secs_f64(),
+        };
+        Ok((model, report))
+    }
+
+    /// Per target (in [`FeatureSet::target_names`] order): one coefficient per input
+    /// ([`FeatureSet::input_names`]), then the intercept.
+    pub fn coefficients(&self) -> &[Vec<f64>] {
+        &self.coefficients
+    }
+
+    pub(crate) fn check(&self) -> Result<(), String> {
+        let d = self.features.input_len();
+        if self.coefficients.len() != 6 || self.coefficients.iter().any(|c| c.len() != d + 1) {
+            return Err("coefficient sizes do not match the feature set".into());
+        }
+        if self.coefficients.iter().flatten().any(|v| !v.is_finite()) {
+            return Err("a coefficient is not finite".into());
+        }
+        Ok(())
+    }
+}
+
+impl OneStepModel for ArxModel {
+    fn kind(&self) -> ModelKind {
+        ModelKind::Arx
+    }
+    fn features(&self) -> FeatureSet {
+        self.features
+    }
+    fn command_mode(&self) -> Option<CommandMode> {
+        self.command_mode
+    }
+    fn sample_interval_s(&self) -> f64 {
+        self.sample_interval_s
+    }
+    fn train_fraction(&self) -> f64 {
+        self.train_fraction
+    }
+    fn training_data(&self) -> &[DataFingerprint] {
+        &self.training_data
+    }
+    fn predict_next(&self, state: &VehicleState, drive: [f64; 2]) -> VehicleState {
+        let x = self.features.inputs(state, drive);
+        let targets: [f64; 6] = std::array::from_fn(|j| {
+            let w = &self.coefficients[j];
+            x.iter().zip(w).map(|(a, b)| a * b).sum::<f64>() + w[x.len()]
+        });
+        self.features.next_state(state, targets)
+    }
+}
+
+fn check_fraction(f: f64) -> Result<(), SvrError> {
+    if f > 0.0 && f <= 1.0 {
+        Ok(())
+    } else {
+        Err(SvrError::InvalidTrainConfig {
+            field: "train_fraction".into(),
+            reason: format!("must be in (0, 1], got {f}"),
+        })
+    }
+}
+
+/// Least squares of rows `[a_0 .. a_{m−1}, b]`: the `m` unknowns minimising Σ(a·p − b)².
+/// Columns are scaled to unit norm first, so the conditioning test compares like with
+/// like.
+fn least_squares<R: AsRef<[f64]>>(
+    rows: &[R],
+    m: usize,
+    kind: &'static str,
+) -> Result<Vec<f64>, SvrError> {
+    if rows.len() < m {
+        return Err(SvrError::Unidentifiable {
+            kind,
+            reason: format!("{} equations for {m} unknowns", rows.len()),
+        });
+    }
+    let a = DMatrix::from_fn(rows.len(), m, |i, j| rows[i].as_ref()[j]);
+    let b = DVector::from_fn(rows.len(), |i, _| rows[i].as_ref()[m]);
+    let norms: Vec<f64> = (0..m).map(|j| a.column(j).norm()).collect();
+    if let Some(j) = norms.iter().position(|n| *n == 0.0 || !n.is_finite()) {
+        return Err(SvrError::Unidentifiable {
+            kind,
+            reason: format!(
+                "unknown {} is not determined: its column in the equations is all zero",
+                j + 1
+            ),
+        });
+    }
+    let scaled = DMatrix::from_fn(rows.len(), m, |i, j| a[(i, j)] / norms[j]);
+    let svd = scaled.svd(true, true);
+    let (max, min) = svd
+        .singular_values
+        .iter()
+        .fold((0.0f64, f64::INFINITY), |(hi, lo), v| {
+            (hi.max(*v), lo.min(*v))
+        });
+    if !(min > MIN_CONDITION * max) {
+        return Err(SvrError::Unidentifiable {
+            kind,
+            reason: format!(
+                "the data does not determine every unknown (singular values {max:.3e} .. {min:.3e}): \
+                 the runs need turns both ways at several headings"
+            ),
+        });
+    }
+    let p = svd.solve(&b, 0.0).map_err(|e| SvrError::Unidentifiable {
+        kind,
+        reason: e.to_string(),
+    })?;
+    Ok((0..m).map(|j| p[j] / norms[j]).collect())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use dslv_types::{
+        BeltSpeeds, DriveForces, MetresPerSecond, Sample, Seconds, Source, TrackCommand,
+        TrajectoryMeta,
+    };
+
+    const DT: f64 = 0.1;
+
+    /// A run of `truth` driven by belt speeds that change every 3 s through forward
+    /// turns both ways, pivots and reverse.
+    fn run_of(truth: &IcrModel, n: usize) -> Trajectory {
+        let belts = [
+            [0.3, 0.5],
+            [0.5, 0.3],
+            [-0.2, 0.2],
+            [0.4, 0.4],
+            [-0.3, -0.1],
+            [0.2, -0.2],
+        ];
+        let mut s = VehicleState::default();
+        let mut samples = Vec::with_capacity(n);
+        for k in 0..n {
+            let u = belts[(k / 30) % belts.len()];
+            samples.push(Sample {
+                t: Seconds(k as f64 * DT),
+                state: s,
+                drive: DriveForces::default(),
+                tracks: None,
+                command: Some(TrackCommand::BeltSpeeds(BeltSpeeds {
+                    left: MetresPerSecond(u[0]),
+                    right: MetresPerSecond(u[1]),
+                })),
+            });
+            s = truth.predict_next(&s, u);
+        }
+        let mut meta = TrajectoryMeta::new(Source::Simulation, "icr-truth");
+        meta.sample_interval = Some(Seconds(DT));
+        Trajectory { meta, samples }
+    }
+
+    fn truth() -> IcrModel {
+        IcrModel {
+            y_left_m: 0.9,
+            y_right_m: -0.8,
+            x_icr_m: 0.05,
+            drift_mps: [0.01, -0.02],
+            ..IcrModel::nominal(1.3, DT)
+        }
+    }
+
+    #[test]
+    fn identification_recovers_the_icrs_and_drift_of_data_it_generated() {
+        // The model's own next-state velocities are its kinematics plus the drift, so on
+        // its own data the equations hold exactly.
+        let (m, report) = IcrModel::identify(&[run_of(&truth(), 900)], 1.0).expect("identify");
+        let t = truth();
+        for (a, b) in [
+            (m.y_left_m, t.y_left_m),
+            (m.y_right_m, t.y_right_m),
+            (m.x_icr_m, t.x_icr_m),
+            (m.drift_mps[0], t.drift_mps[0]),
+            (m.drift_mps[1], t.drift_mps[1]),
+        ] {
+            assert!((a - b).abs() < 1e-9, "{a} vs {b}");
+        }
+        assert!(report.residual_rms.iter().all(|(_, r)| *r < 1e-9));
+        // split_index keeps two samples for a test block: 898 samples, 897 pairs.
+        assert_eq!(report.rows, 897);
+    }
+
+    #[test]
+    fn nominal_model_is_the_no_slip_kinematics() {
+        let m = IcrModel::nominal(1.3, DT);
+        let [vx, vy, w] = m.kinematic_velocity([0.3, 0.5]);
+        assert!((vx - 0.4).abs() < 1e-12);
+        assert_eq!(vy, 0.0);
+        assert!((w - 0.2 / 1.3).abs() < 1e-12);
+        // A straight step at heading 0 moves 0.4 m/s × 0.1 s along X.
+        let next = m.predict_next(&VehicleState::default(), [0.4, 0.4]);
+        assert!((next.x.0 - 0.04).abs() < 1e-12 && next.y.0.abs() < 1e-15);
+    }
+
+    #[test]
+    fn straight_runs_do_not_identify_the_icrs() {
+        let mut run = run_of(&truth(), 300);
+        for s in &mut run.samples {
+            s.state.omega.0 = 0.0;
+        }
+        let e = IcrModel::identify(&[run], 1.0).expect_err("no turns");
+        assert!(
+            matches!(e, SvrError::Unidentifiable { kind: "icr", .. }),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn force_commanded_runs_are_refused_with_the_reason() {
+        let mut run = run_of(&truth(), 100);
+        for s in &mut run.samples {
+            s.command = Some(TrackCommand::Forces(DriveForces::default()));
+        }
+        let e = IcrModel::identify(&[run.clone()], 1.0).expect_err("forces");
+        assert!(e.to_string().contains("belt speeds"), "{e}");
+        run.samples[5].command = None;
+        let e = IcrModel::identify(&[run], 1.0).expect_err("missing");
+        assert!(
+            matches!(
+                e,
+                SvrError::MissingInput { index: 0, .. } | SvrError::MissingInput { .. }
+            ),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn arx_recovers_a_linear_system_exactly() {
+        // The ICR model is linear in the commands at fixed heading only; an ARX fit of
+        // its increments is not exact, but a linear system is: build one directly.
+        let truth = truth();
+        let mut run = run_of(&truth, 900);
+        // The model's vy is a linear combination of its ω and heading, which would make
+        // the inputs collinear: record it with a little deterministic noise (no target
+        // but Δvy depends on the recorded vy).
+        for (k, s) in run.samples.iter_mut().enumerate() {
+            s.state.vy.0 += 1e-3 * ((k * 7919) % 13) as f64 / 13.0;
+        }
+        let (arx, report) =
+            ArxModel::fit(&[run.clone()], FeatureChoice::Commands, 1.0).expect("fit");
+        assert_eq!(arx.features(), FeatureSet::Commands);
+        assert_eq!(report.rows, 897);
+        // Δθ = ω_kin·dt = (V_r − V_l)/g·dt is linear in the commands: exact.
+        let dtheta = &report.residual_rms[2];
+        assert_eq!(dtheta.0, "dtheta");
+        assert!(dtheta.1 < 1e-12, "{dtheta:?}");
+        let w = &arx.coefficients()[2];
+        let g = truth.effective_gauge_m();
+        assert!(
+            (w[5] + DT / g).abs() < 1e-9 && (w[6] - DT / g).abs() < 1e-9,
+            "{w:?}"
+        );
+    }
+
+    #[test]
+    fn arx_with_a_constant_input_is_not_identified() {
+        let mut run = run_of(&truth(), 300);
+        for s in &mut run.samples {
+            s.command = Some(TrackCommand::BeltSpeeds(BeltSpeeds::default()));
+        }
+        let e = ArxModel::fit(&[run], FeatureChoice::Commands, 1.0).expect_err("constant");
+        assert!(
+            matches!(e, SvrError::Unidentifiable { kind: "arx", .. }),
+            "{e}"
+        );
+    }
+}
