@@ -4,12 +4,16 @@
 //! file, or to a sidecar `run.csv.meta` when asked for). It reads optional leading
 //! `# key: value` metadata comment lines (older files), then the header
 //! `t_s,x_m,y_m,theta_rad,vx_mps,vy_mps,omega_radps,f_left_n,f_right_n`, optionally followed
-//! by the eight track columns of [`TRACK_COLUMNS`], then one row per sample. Numbers are
-//! written in Rust's shortest round-trip form, so CSV ↔ MessagePack keeps every `f64`.
+//! by the eight track columns of [`TRACK_COLUMNS`], then optionally by the command columns
+//! ([`COMMAND_FORCE_COLUMNS`] for force commands, [`COMMAND_SPEED_COLUMNS`] for belt-speed
+//! commands; both pairs, in that order, only for a run that mixes the two), then one row
+//! per sample. Numbers are written in Rust's shortest round-trip form, so CSV ↔
+//! MessagePack keeps every `f64`.
 
 use std::fmt::Write as _;
 use std::path::Path;
 
+use crate::drive::{CommandMode, TrackCommand};
 use crate::error::TypesError;
 use crate::state::{DriveForces, VehicleState};
 use crate::trajectory::{
@@ -45,6 +49,60 @@ pub const TRACK_COLUMNS: [&str; 8] = [
     "sinkage_right_m",
     "sprocket_angle_right_rad",
 ];
+
+/// The optional columns of a force command \[N\] (what the tracks were told in torque
+/// mode), after the track columns, or after [`CSV_COLUMNS`] when there are none.
+pub const COMMAND_FORCE_COLUMNS: [&str; 2] = ["cmd_left_n", "cmd_right_n"];
+
+/// The optional columns of a belt-speed command \[m/s\] (velocity mode), placed like
+/// [`COMMAND_FORCE_COLUMNS`] (after them when a run has both kinds).
+pub const COMMAND_SPEED_COLUMNS: [&str; 2] = ["cmd_left_mps", "cmd_right_mps"];
+
+/// The CSV columns of a command of `mode`.
+pub(crate) fn command_columns(mode: CommandMode) -> [&'static str; 2] {
+    match mode {
+        CommandMode::Torque => COMMAND_FORCE_COLUMNS,
+        CommandMode::Velocity => COMMAND_SPEED_COLUMNS,
+    }
+}
+
+/// Which optional column groups a CSV file has.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+struct Layout {
+    tracks: bool,
+    forces: bool,
+    speeds: bool,
+}
+
+impl Layout {
+    fn of(traj: &Trajectory) -> Self {
+        let mode = |m: CommandMode| {
+            traj.samples
+                .iter()
+                .any(|s| s.command.is_some_and(|c| c.mode() == m))
+        };
+        Self {
+            tracks: traj.samples.iter().any(|s| s.tracks.is_some()),
+            forces: mode(CommandMode::Torque),
+            speeds: mode(CommandMode::Velocity),
+        }
+    }
+
+    /// Every column name, in order.
+    fn names(self) -> Vec<&'static str> {
+        let mut names = CSV_COLUMNS.to_vec();
+        if self.tracks {
+            names.extend(TRACK_COLUMNS);
+        }
+        if self.forces {
+            names.extend(COMMAND_FORCE_COLUMNS);
+        }
+        if self.speeds {
+            names.extend(COMMAND_SPEED_COLUMNS);
+        }
+        names
+    }
+}
 
 fn source_name(s: Source) -> &'static str {
     match s {
@@ -141,18 +199,22 @@ pub fn metadata_sidecar_path(csv: &Path) -> std::path::PathBuf {
 
 /// Encodes a trajectory as CSV text: the header on the first line, then one row per
 /// sample, so that any CSV reader opens it as it is. The metadata is not in it (see
-/// [`encode_meta`] for the sidecar).
+/// [`encode_meta`] for the sidecar). A sample without telemetry or command leaves those
+/// cells empty.
 pub(crate) fn encode(traj: &Trajectory) -> String {
-    let mut out = String::with_capacity(128 + traj.samples.len() * 160);
-    let with_tracks = traj.samples.iter().any(|s| s.tracks.is_some());
-    out.push_str(CSV_HEADER);
-    if with_tracks {
-        for c in TRACK_COLUMNS {
-            out.push(',');
-            out.push_str(c);
-        }
-    }
+    let mut out = String::with_capacity(128 + traj.samples.len() * 200);
+    let layout = Layout::of(traj);
+    out.push_str(&layout.names().join(","));
     out.push('\n');
+    let pair = |out: &mut String, values: Option<[f64; 2]>| match values {
+        Some(vals) => {
+            for v in vals {
+                out.push(',');
+                fmt_f64(out, v);
+            }
+        }
+        None => out.push_str(",,"),
+    };
     for s in &traj.samples {
         fmt_f64(&mut out, s.t.0);
         for v in s.state.to_array() {
@@ -163,7 +225,7 @@ pub(crate) fn encode(traj: &Trajectory) -> String {
             out.push(',');
             fmt_f64(&mut out, v);
         }
-        if with_tracks {
+        if layout.tracks {
             match &s.tracks {
                 Some(p) => {
                     for tr in [&p.left, &p.right] {
@@ -175,6 +237,13 @@ pub(crate) fn encode(traj: &Trajectory) -> String {
                 }
                 None => out.push_str(",,,,,,,,"),
             }
+        }
+        let of_mode = |m: CommandMode| s.command.filter(|c| c.mode() == m).map(|c| c.values());
+        if layout.forces {
+            pair(&mut out, of_mode(CommandMode::Torque));
+        }
+        if layout.speeds {
+            pair(&mut out, of_mode(CommandMode::Velocity));
         }
         out.push('\n');
     }
@@ -347,45 +416,67 @@ pub(crate) fn decode_with_sidecar(
     } else {
         header_line
     };
-    let wrong = |column: usize, found: &[u8]| TypesError::WrongColumns {
+    let wrong = |column: usize, expected: String, found: &[u8]| TypesError::WrongColumns {
         path: path.to_path_buf(),
         line: header_line,
         column: column + 1,
-        expected: CSV_COLUMNS
-            .iter()
-            .chain(TRACK_COLUMNS.iter())
-            .nth(column)
-            .map_or_else(|| "no further column".to_string(), |s| (*s).to_string()),
+        expected,
         found: String::from_utf8_lossy(found).into_owned(),
         header: CSV_HEADER,
     };
     if !has_header {
-        return Err(wrong(0, b""));
+        return Err(wrong(0, CSV_COLUMNS[0].to_string(), b""));
     }
-    for (i, name) in CSV_COLUMNS.iter().enumerate() {
-        match record.get(i) {
-            Some(f) if f == name.as_bytes() => {}
-            Some(f) => return Err(wrong(i, f)),
-            None => return Err(wrong(i, b"")),
-        }
-    }
-    let with_tracks = match record.len() {
-        9 => false,
-        n => {
-            for (j, name) in TRACK_COLUMNS.iter().enumerate() {
-                match record.get(9 + j) {
-                    Some(f) if f == name.as_bytes() => {}
-                    Some(f) => return Err(wrong(9 + j, f)),
-                    None => return Err(wrong(9 + j, b"")),
-                }
+    let group = |start: usize, names: &[&str]| -> Result<(), TypesError> {
+        for (j, name) in names.iter().enumerate() {
+            match record.get(start + j) {
+                Some(f) if f == name.as_bytes() => {}
+                f => return Err(wrong(start + j, (*name).to_string(), f.unwrap_or_default())),
             }
-            if n > 17 {
-                return Err(wrong(17, record.get(17).unwrap_or_default()));
-            }
-            true
         }
+        Ok(())
     };
-    let columns = if with_tracks { 17 } else { 9 };
+    group(0, &CSV_COLUMNS)?;
+    let mut layout = Layout::default();
+    let mut next = CSV_COLUMNS.len();
+    let at = |i: usize, name: &str| record.get(i) == Some(name.as_bytes());
+    if at(next, TRACK_COLUMNS[0]) {
+        group(next, &TRACK_COLUMNS)?;
+        layout.tracks = true;
+        next += TRACK_COLUMNS.len();
+    }
+    if at(next, COMMAND_FORCE_COLUMNS[0]) {
+        group(next, &COMMAND_FORCE_COLUMNS)?;
+        layout.forces = true;
+        next += 2;
+    }
+    if at(next, COMMAND_SPEED_COLUMNS[0]) {
+        group(next, &COMMAND_SPEED_COLUMNS)?;
+        layout.speeds = true;
+        next += 2;
+    }
+    if let Some(f) = record.get(next) {
+        let mut options: Vec<&str> = Vec::new();
+        if next == CSV_COLUMNS.len() {
+            options.push(TRACK_COLUMNS[0]);
+        }
+        if !layout.forces && !layout.speeds {
+            options.push(COMMAND_FORCE_COLUMNS[0]);
+        }
+        if !layout.speeds {
+            options.push(COMMAND_SPEED_COLUMNS[0]);
+        }
+        let expected = if options.is_empty() {
+            "no further column".to_string()
+        } else {
+            format!("{} or no further column", options.join(", "))
+        };
+        return Err(wrong(next, expected, f));
+    }
+    let names = layout.names();
+    let columns = names.len();
+    let force_at = CSV_COLUMNS.len() + if layout.tracks { TRACK_COLUMNS.len() } else { 0 };
+    let speed_at = force_at + if layout.forces { 2 } else { 0 };
     let mut samples = Vec::new();
     loop {
         let more = rdr
@@ -423,11 +514,7 @@ pub(crate) fn decode_with_sidecar(
                     path: path.to_path_buf(),
                     line,
                     column: i + 1,
-                    name: CSV_COLUMNS
-                        .iter()
-                        .chain(TRACK_COLUMNS.iter())
-                        .nth(i)
-                        .map_or_else(String::new, |s| (*s).to_string()),
+                    name: names.get(i).map_or_else(String::new, |s| (*s).to_string()),
                     expected: "a number".into(),
                     found: String::from_utf8_lossy(raw).into_owned(),
                 })
@@ -446,7 +533,7 @@ pub(crate) fn decode_with_sidecar(
         for (i, v) in base.iter_mut().enumerate() {
             *v = required(i)?;
         }
-        let tracks = if with_tracks {
+        let tracks = if layout.tracks {
             let mut vals = [None; 8];
             for (j, v) in vals.iter_mut().enumerate() {
                 *v = cell(9 + j)?;
@@ -479,6 +566,50 @@ pub(crate) fn decode_with_sidecar(
         } else {
             None
         };
+        let command_pair = |start: usize, mode: CommandMode| -> Result<_, TypesError> {
+            let vals = [cell(start)?, cell(start + 1)?];
+            match vals {
+                [None, None] => Ok(None),
+                [Some(l), Some(r)] => Ok(Some(TrackCommand::from_values(mode, l, r))),
+                _ => {
+                    let j = usize::from(vals[0].is_some());
+                    Err(TypesError::BadCell {
+                        path: path.to_path_buf(),
+                        line,
+                        column: start + j + 1,
+                        name: names[start + j].to_string(),
+                        expected: "a number (or both command cells empty)".into(),
+                        found: String::new(),
+                    })
+                }
+            }
+        };
+        let forces = if layout.forces {
+            command_pair(force_at, CommandMode::Torque)?
+        } else {
+            None
+        };
+        let speeds = if layout.speeds {
+            command_pair(speed_at, CommandMode::Velocity)?
+        } else {
+            None
+        };
+        let command = match (forces, speeds) {
+            (Some(_), Some(_)) => {
+                return Err(TypesError::BadCell {
+                    path: path.to_path_buf(),
+                    line,
+                    column: speed_at + 1,
+                    name: COMMAND_SPEED_COLUMNS[0].to_string(),
+                    expected: "empty cells: a row holds one command, and its force command \
+                               cells are filled"
+                        .into(),
+                    found: String::from_utf8_lossy(record.get(speed_at).unwrap_or_default())
+                        .into_owned(),
+                });
+            }
+            (f, v) => f.or(v),
+        };
         samples.push(Sample {
             t: Seconds(base[0]),
             state: VehicleState::from_array([base[1], base[2], base[3], base[4], base[5], base[6]]),
@@ -487,7 +618,7 @@ pub(crate) fn decode_with_sidecar(
                 right: Newtons(base[8]),
             },
             tracks,
-            command: None,
+            command,
         });
     }
     Ok(Trajectory { meta, samples })
@@ -545,6 +676,102 @@ mod tests {
             assert_eq!(back, t, "{text}");
             assert!(back.samples[2].state.theta.0.is_sign_negative());
         }
+    }
+
+    /// `t` with sample `k` commanded as `mode(k)` says (none for `None`).
+    fn commanded(mut t: Trajectory, mode: impl Fn(usize) -> Option<CommandMode>) -> Trajectory {
+        for (k, s) in t.samples.iter_mut().enumerate() {
+            s.command = mode(k).map(|m| TrackCommand::from_values(m, 0.1 * k as f64, -1e-9));
+        }
+        t
+    }
+
+    #[test]
+    fn commands_round_trip_exactly_with_and_without_tracks() {
+        for tracks in [false, true] {
+            for mode in [CommandMode::Torque, CommandMode::Velocity] {
+                let t = commanded(traj(4, tracks), |k| (k != 2).then_some(mode));
+                let text = encode_meta(&t.meta) + &encode(&t);
+                let back = decode(p(), text.as_bytes()).unwrap();
+                assert_eq!(back, t, "{text}");
+                let header = text.lines().find(|l| !l.starts_with('#')).unwrap();
+                let cols = command_columns(mode).join(",");
+                assert!(header.ends_with(&cols), "{header}");
+                assert_eq!(header.contains("belt_speed_left_mps"), tracks, "{header}");
+                let third = text.lines().filter(|l| !l.starts_with('#')).nth(3).unwrap();
+                assert!(third.ends_with(",,"), "no command at sample 2: {third}");
+            }
+        }
+    }
+
+    #[test]
+    fn a_run_mixing_command_kinds_writes_both_pairs_one_filled_per_row() {
+        let t = commanded(traj(3, false), |k| {
+            Some(if k == 1 {
+                CommandMode::Torque
+            } else {
+                CommandMode::Velocity
+            })
+        });
+        let text = encode(&t);
+        let want = format!("{CSV_HEADER},cmd_left_n,cmd_right_n,cmd_left_mps,cmd_right_mps");
+        assert_eq!(text.lines().next(), Some(want.as_str()));
+        assert!(text.lines().nth(2).unwrap().ends_with(",,"), "{text}");
+        assert_eq!(decode(p(), text.as_bytes()).unwrap().samples, t.samples);
+    }
+
+    #[test]
+    fn command_cells_are_checked() {
+        let both = format!(
+            "{CSV_HEADER},cmd_left_n,cmd_right_n,cmd_left_mps,cmd_right_mps\n\
+             0,0,0,0,0,0,0,0,0,1,2,,\n1,0,0,0,0,0,0,0,0,1,2,0.1,0.2\n"
+        );
+        let e = decode(p(), both.as_bytes()).unwrap_err();
+        assert!(
+            matches!(e, TypesError::BadCell { line: 3, column: 12, .. }),
+            "{e}"
+        );
+        assert!(e.to_string().contains("one command"), "{e}");
+        let half = format!("{CSV_HEADER},cmd_left_mps,cmd_right_mps\n0,0,0,0,0,0,0,0,0,,0.2\n");
+        let e = decode(p(), half.as_bytes()).unwrap_err();
+        assert!(
+            matches!(e, TypesError::BadCell { line: 2, column: 10, .. }),
+            "{e}"
+        );
+        assert!(e.to_string().contains("cmd_left_mps"), "{e}");
+        let bad = format!("{CSV_HEADER},cmd_left_n,cmd_right_n\n0,0,0,0,0,0,0,0,0,1,x\n");
+        let e = decode(p(), bad.as_bytes()).unwrap_err();
+        assert!(e.to_string().contains("cmd_right_n"), "{e}");
+    }
+
+    #[test]
+    fn command_columns_in_the_wrong_place_or_unit_are_named() {
+        let text = format!("{CSV_HEADER},cmd_left_n,cmd_right_mps\n");
+        let e = decode(p(), text.as_bytes()).unwrap_err();
+        assert!(
+            matches!(e, TypesError::WrongColumns { column: 11, .. }),
+            "{e}"
+        );
+        assert!(e.to_string().contains("cmd_right_n"), "{e}");
+        let text = format!("{CSV_HEADER},cmd_left_rpm,cmd_right_rpm\n");
+        let e = decode(p(), text.as_bytes()).unwrap_err();
+        let msg = e.to_string();
+        assert!(
+            matches!(e, TypesError::WrongColumns { column: 10, .. }),
+            "{msg}"
+        );
+        assert!(
+            msg.contains("belt_speed_left_mps, cmd_left_n, cmd_left_mps or no further column"),
+            "{msg}"
+        );
+        let text = format!(
+            "{CSV_HEADER},cmd_left_mps,cmd_right_mps,cmd_left_n,cmd_right_n\n"
+        );
+        let e = decode(p(), text.as_bytes()).unwrap_err();
+        assert!(
+            matches!(e, TypesError::WrongColumns { column: 12, .. }),
+            "forces come before speeds: {e}"
+        );
     }
 
     #[test]
@@ -747,7 +974,8 @@ mod tests {
 
         #[test]
         fn every_f64_survives_a_round_trip(
-            vals in proptest::collection::vec(any::<u64>().prop_map(f64::from_bits), 17)
+            vals in proptest::collection::vec(any::<u64>().prop_map(f64::from_bits), 19),
+            speed in any::<bool>(),
         ) {
             let mut t = traj(1, true);
             let s = &mut t.samples[0];
@@ -761,11 +989,15 @@ mod tests {
                 sprocket_angle: Radians(vals[o + 3]),
             };
             s.tracks = Some(TrackPair { left: tel(9), right: tel(13) });
+            let mode = if speed { CommandMode::Velocity } else { CommandMode::Torque };
+            s.command = Some(TrackCommand::from_values(mode, vals[17], vals[18]));
             let back = decode(p(), encode(&t).as_bytes()).unwrap();
+            prop_assert_eq!(back.samples[0].command.map(|c| c.mode()), Some(mode));
             let (a, b) = (&back.samples[0], &t.samples[0]);
             let bits = |s: &Sample| {
                 let mut v: Vec<u64> = s.base_values().iter().map(|x| x.to_bits()).collect();
                 v.extend(s.track_values().unwrap_or_default().iter().map(|x| x.to_bits()));
+                v.extend(s.command.map(|c| c.values()).unwrap_or_default().iter().map(|x| x.to_bits()));
                 v
             };
             // NaN payloads are not kept by text; every other value is kept bit for bit.
@@ -773,6 +1005,25 @@ mod tests {
                 let (fx, fy) = (f64::from_bits(*x), f64::from_bits(y));
                 if fy.is_nan() { prop_assert!(fx.is_nan()); } else { prop_assert_eq!(*x, y); }
             }
+        }
+
+        #[test]
+        fn csv_and_messagepack_carry_the_same_commands(
+            cmds in proptest::collection::vec(
+                proptest::option::of((any::<bool>(), -1e3..1e3f64, -1e3..1e3f64)), 1..12),
+        ) {
+            let mut t = traj(cmds.len(), true);
+            for (s, c) in t.samples.iter_mut().zip(&cmds) {
+                s.command = c.map(|(speed, l, r)| {
+                    let m = if speed { CommandMode::Velocity } else { CommandMode::Torque };
+                    TrackCommand::from_values(m, l, r)
+                });
+            }
+            let from_csv = decode(p(), (encode_meta(&t.meta) + &encode(&t)).as_bytes()).unwrap();
+            let from_msgpack = crate::msgpack::decode(
+                Path::new("t.msgpack"), &crate::msgpack::encode(&from_csv), false).unwrap().0;
+            prop_assert_eq!(&from_msgpack, &t);
+            prop_assert_eq!(decode(p(), encode(&from_msgpack).as_bytes()).unwrap().samples, t.samples);
         }
 
         #[test]

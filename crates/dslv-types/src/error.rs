@@ -101,7 +101,7 @@ pub enum TypesError {
         detail: String,
     },
     /// A CSV file whose header is not the trajectory header.
-    #[error("{}: line {line}, column {column}: expected the column {expected:?}, found {found:?} (the header must be {header:?}, optionally followed by the track columns)", .path.display())]
+    #[error("{}: line {line}, column {column}: expected the column {expected:?}, found {found:?} (the header must be {header:?}, optionally followed by the track columns, then the command columns)", .path.display())]
     WrongColumns {
         /// The file.
         path: PathBuf,

@@ -8,7 +8,11 @@
 //! unary   = ("-" | "+") unary | primary
 //! primary = number | "TIME" | call | "(" expr ")"
 //! call    = ("STEP" | "STEP5") "(" expr "," expr "," expr "," expr "," expr ")"
+//!         | ("SIN" | "COS") "(" expr ")"
 //! ```
+//!
+//! `SIN` and `COS` take radians, as in RecurDyn: `30*SIN(0.5*TIME)` swings ±30 with a
+//! period of 4π s.
 
 use std::fmt;
 use std::str::FromStr;
@@ -59,6 +63,12 @@ enum Func {
     Step5,
 }
 
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Trig {
+    Sin,
+    Cos,
+}
+
 #[derive(Clone, Debug, PartialEq)]
 enum Node {
     Num(f64),
@@ -66,6 +76,7 @@ enum Node {
     Neg(Box<Node>),
     Bin(char, Box<Node>, Box<Node>),
     Call(Func, Box<[Node; 5]>),
+    Trig(Trig, Box<Node>),
 }
 
 impl Node {
@@ -88,6 +99,13 @@ impl Node {
                 match f {
                     Func::Step => step(v[0], v[1], v[2], v[3], v[4]),
                     Func::Step5 => step5(v[0], v[1], v[2], v[3], v[4]),
+                }
+            }
+            Node::Trig(f, a) => {
+                let x = a.eval(t);
+                match f {
+                    Trig::Sin => x.sin(),
+                    Trig::Cos => x.cos(),
                 }
             }
         }
@@ -312,7 +330,7 @@ impl Parser {
     }
 
     fn primary(&mut self, depth: usize) -> Result<Node, ExprError> {
-        const OPERAND: &str = "a number, TIME, STEP(...), STEP5(...) or '('";
+        const OPERAND: &str = "a number, TIME, STEP(...), STEP5(...), SIN(...), COS(...) or '('";
         match self.peek() {
             Tok::Num(v) => {
                 self.bump();
@@ -332,6 +350,14 @@ impl Parser {
                     }
                     "STEP" => Func::Step,
                     "STEP5" => Func::Step5,
+                    trig @ ("SIN" | "COS") => {
+                        let f = if trig == "SIN" { Trig::Sin } else { Trig::Cos };
+                        self.bump();
+                        self.expect_sym('(', "'(' after the function name")?;
+                        let arg = self.expr(depth + 1)?;
+                        self.expect_sym(')', "')' (SIN and COS take 1 argument, in radians)")?;
+                        return Ok(Node::Trig(f, Box::new(arg)));
+                    }
                     _ => return Err(self.error(OPERAND)),
                 };
                 self.bump();
@@ -422,6 +448,35 @@ mod tests {
         assert!(e.expected.contains("')'"));
         let e = DriveExpr::parse("1 2").expect_err("two numbers");
         assert_eq!(e.column, 3);
+    }
+
+    #[test]
+    fn sin_and_cos_take_radians() {
+        let e = DriveExpr::parse("30*SIN(0.5*TIME)").expect("parse");
+        assert_eq!(e.eval(0.0), 0.0);
+        assert!((e.eval(std::f64::consts::PI) - 30.0).abs() < EXACT);
+        let c = DriveExpr::parse("cos( Time ) + Sin(0)").expect("parse");
+        assert_eq!(c.eval(0.0), 1.0);
+        assert!((c.eval(std::f64::consts::PI) + 1.0).abs() < EXACT);
+        let sum = DriveExpr::parse("STEP(Time,0,0,1,2)*COS(2*TIME+0.5)-SIN(-TIME)").expect("parse");
+        let t = 0.75;
+        let want = step(t, 0.0, 0.0, 1.0, 2.0) * (2.0 * t + 0.5).cos() + t.sin();
+        assert!((sum.eval(t) - want).abs() < EXACT);
+    }
+
+    #[test]
+    fn sin_and_cos_errors_point_at_the_column() {
+        let e = DriveExpr::parse("SIN(Time, 2)").expect_err("two args");
+        assert_eq!(e.column, 9);
+        assert!(e.expected.contains("1 argument"), "{e}");
+        let e = DriveExpr::parse("30*COS Time").expect_err("no parenthesis");
+        assert_eq!(e.column, 8);
+        assert!(e.expected.contains("'('"), "{e}");
+        let e = DriveExpr::parse("SIN()").expect_err("no argument");
+        assert_eq!(e.column, 5);
+        let e = DriveExpr::parse("TAN(Time)").expect_err("unknown");
+        assert_eq!(e.column, 1);
+        assert!(e.expected.contains("SIN(...)"), "{e}");
     }
 
     #[test]

@@ -50,7 +50,10 @@ mod state;
 mod trajectory;
 mod units;
 
-pub use csv::{CSV_COLUMNS, CSV_HEADER, TRACK_COLUMNS, metadata_sidecar_path};
+pub use csv::{
+    COMMAND_FORCE_COLUMNS, COMMAND_SPEED_COLUMNS, CSV_COLUMNS, CSV_HEADER, TRACK_COLUMNS,
+    metadata_sidecar_path,
+};
 pub use drive::{
     BeltSpeeds, CommandMode, DriveProgram, DriveReading, NonFiniteDrive, TrackCommand,
 };

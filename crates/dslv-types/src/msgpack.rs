@@ -7,13 +7,15 @@
 //! 3. the [`TrajectoryMeta`], a MessagePack map with named fields;
 //! 4. zero or more [`Sample`] records, each a MessagePack array
 //!    `[t, [x, y, theta, vx, vy, omega], [f_left, f_right], tracks]` where `tracks` is nil or
-//!    `[[belt_speed, slip, sinkage, sprocket_angle] (left), [...] (right)]`;
+//!    `[[belt_speed, slip, sinkage, sprocket_angle] (left), [...] (right)]`, and (version 3)
+//!    optionally a 5th element, the command: `{"forces": [left_n, right_n]}` or
+//!    `{"belt_speeds": [left_mps, right_mps]}` (a sample without a command has 4 elements);
 //! 5. (version 2) the end record: MessagePack nil, then `[records, crc32]`: the number of
 //!    sample records and the CRC-32 (IEEE) of every byte before the nil.
 //!
 //! Records are self-delimiting, so a recorder can append them one at a time and a file cut
 //! short by a crash ends inside at most one record and has no end record. Version 1 files
-//! have no end record and are read as before.
+//! have no end record and version 2 files no commands; both are read as before.
 
 use std::fs::File;
 use std::io::{Cursor, Write};
@@ -257,7 +259,7 @@ pub(crate) fn decode(
                 return Err(TypesError::Corrupt {
                     path: path_buf(),
                     place: format!("byte {start}, record {}", samples.len()),
-                    expected: "a sample record [t, [x, y, theta, vx, vy, omega], [f_left, f_right], tracks or nil]".into(),
+                    expected: "a sample record [t, [x, y, theta, vx, vy, omega], [f_left, f_right], tracks or nil, optional command]".into(),
                     detail: e.to_string(),
                 });
             }
@@ -466,6 +468,7 @@ impl TrajectoryWriter {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::drive::{BeltSpeeds, TrackCommand};
     use crate::state::{DriveForces, VehicleState};
     use crate::trajectory::{Source, TrackPair, TrackTelemetry};
     use crate::units::{Metres, MetresPerSecond, Newtons, Radians, Seconds};
@@ -640,6 +643,73 @@ mod tests {
         assert_eq!(tail, None);
     }
 
+    fn with_commands(mut t: Trajectory) -> Trajectory {
+        for (k, s) in t.samples.iter_mut().enumerate() {
+            s.command = (k != 1).then_some(TrackCommand::BeltSpeeds(BeltSpeeds {
+                left: MetresPerSecond(0.1 * k as f64),
+                right: MetresPerSecond(-0.2),
+            }));
+        }
+        t
+    }
+
+    #[test]
+    fn commands_are_a_fifth_element_named_by_their_kind() {
+        let base = encode(&traj(0)).len() - END_RECORD_LEN;
+        let mut t = traj(1);
+        t.samples[0].tracks = None;
+        t.samples[0].command = Some(TrackCommand::Forces(DriveForces {
+            left: Newtons(1.0),
+            right: Newtons(2.0),
+        }));
+        let bytes = encode(&t);
+        let record = &bytes[base..bytes.len() - END_RECORD_LEN];
+        assert_eq!(record[0], 0x95, "a 5-array");
+        // The 4th element (no telemetry), then a 1-map {"forces": [1.0, 2.0]}.
+        let tail = [
+            &[0xc0, 0x81, 0xa6][..],
+            b"forces",
+            &[0x92, 0xcb],
+            &1.0f64.to_be_bytes(),
+            &[0xcb],
+            &2.0f64.to_be_bytes(),
+        ]
+        .concat();
+        assert!(record.ends_with(&tail), "{record:02x?}");
+        assert_eq!(decode(p(), &bytes, false).unwrap().0, t);
+        let t = with_commands(traj(4));
+        assert_eq!(decode(p(), &encode(&t), false).unwrap().0, t);
+    }
+
+    #[test]
+    fn version_2_files_without_commands_still_read() {
+        let t = traj(3);
+        let mut bytes = unfinished(&t);
+        bytes[8] = 2;
+        let crc = crc32fast::hash(&bytes);
+        bytes.extend_from_slice(&encode_end(3, crc));
+        let (back, tail) = decode(p(), &bytes, false).unwrap();
+        assert_eq!(back.samples, t.samples);
+        assert!(back.samples.iter().all(|s| s.command.is_none()));
+        assert_eq!(back.meta.format_version, 2);
+        assert_eq!(tail, None);
+    }
+
+    #[test]
+    fn writer_refuses_a_non_finite_command() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("rec.msgpack");
+        let mut w = TrajectoryWriter::create(&path, &traj(0).meta).unwrap();
+        let mut bad = sample(0.0, false);
+        bad.command = Some(TrackCommand::from_values(
+            crate::drive::CommandMode::Torque,
+            f64::INFINITY,
+            0.0,
+        ));
+        let e = w.append(&bad).unwrap_err();
+        assert!(e.to_string().contains("cmd_left_n is inf"), "{e}");
+    }
+
     #[test]
     fn impossible_sample_interval_is_refused() {
         for dt in [-0.1, 0.0, f64::NAN] {
@@ -703,7 +773,7 @@ mod tests {
                 e,
                 TypesError::UnsupportedVersion {
                     found: 9,
-                    expected: 2,
+                    expected: 3,
                     ..
                 }
             ),
@@ -805,8 +875,9 @@ mod tests {
         (
             proptest::collection::vec(any_f64(), 9),
             proptest::option::of(proptest::collection::vec(any_f64(), 8)),
+            proptest::option::of((any::<bool>(), any_f64(), any_f64())),
         )
-            .prop_map(|(b, tr)| {
+            .prop_map(|(b, tr, cmd)| {
                 let tel = |v: &[f64]| TrackTelemetry {
                     belt_speed: MetresPerSecond(v[0]),
                     slip: v[1],
@@ -824,7 +895,14 @@ mod tests {
                         left: tel(&v[..4]),
                         right: tel(&v[4..]),
                     }),
-                    command: None,
+                    command: cmd.map(|(speed, l, r)| {
+                        let mode = if speed {
+                            crate::drive::CommandMode::Velocity
+                        } else {
+                            crate::drive::CommandMode::Torque
+                        };
+                        TrackCommand::from_values(mode, l, r)
+                    }),
                 }
             })
     }

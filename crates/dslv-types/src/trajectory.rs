@@ -2,16 +2,17 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::csv::{CSV_COLUMNS, TRACK_COLUMNS};
-use crate::drive::TrackCommand;
+use crate::csv::{CSV_COLUMNS, TRACK_COLUMNS, command_columns};
+use crate::drive::{CommandMode, TrackCommand};
 use crate::error::TypesError;
 use crate::state::{DriveForces, VehicleState};
 use crate::units::{Metres, MetresPerSecond, Radians, Seconds};
 
-/// The version of the trajectory file format written by this crate. Version 2 ends a
-/// MessagePack file with an end record carrying the record count and a CRC-32 of the
-/// bytes before it; version 1 files (no end record) are still read.
-pub const TRAJECTORY_FORMAT_VERSION: u32 = 2;
+/// The version of the trajectory file format written by this crate. Version 3 lets a
+/// sample record carry a 5th element, the track command; version 2 ends a MessagePack
+/// file with an end record carrying the record count and a CRC-32 of the bytes before it.
+/// Versions 1 (no end record) and 2 (no commands) are still read.
+pub const TRAJECTORY_FORMAT_VERSION: u32 = 3;
 
 /// The oldest trajectory format version this crate still reads.
 pub const OLDEST_READABLE_FORMAT_VERSION: u32 = 1;
@@ -257,6 +258,13 @@ pub(crate) fn check_sample(
             }
         }
     }
+    if let Some(c) = &s.command {
+        for (v, name) in c.values().iter().zip(command_columns(c.mode())) {
+            if !v.is_finite() {
+                return Err(bad(format!("{name} is {v}, expected a finite number")));
+            }
+        }
+    }
     if let Some(p) = prev_t
         && t <= p
     {
@@ -388,7 +396,19 @@ impl Trajectory {
             .collect()
     }
 
-    /// Smallest and largest value per CSV column (the track columns only when present).
+    /// The command mode of the whole run: `Some` when every sample records a command and
+    /// all of one mode (forces or belt speeds), `None` when some sample has none, the
+    /// modes are mixed, or there are no samples.
+    pub fn command_mode(&self) -> Option<CommandMode> {
+        let first = self.samples.first()?.command?.mode();
+        self.samples
+            .iter()
+            .all(|s| s.command.is_some_and(|c| c.mode() == first))
+            .then_some(first)
+    }
+
+    /// Smallest and largest value per CSV column (the track columns only when present,
+    /// then the command columns of each command mode present).
     pub fn column_ranges(&self) -> Vec<ColumnRange> {
         let mut out: Vec<ColumnRange> = CSV_COLUMNS
             .iter()
@@ -418,6 +438,27 @@ impl Trajectory {
         }
         let has_tracks = self.samples.iter().any(|s| s.tracks.is_some());
         out.truncate(if has_tracks { 17 } else { 9 });
+        for mode in [CommandMode::Torque, CommandMode::Velocity] {
+            let names = command_columns(mode);
+            let mut pair = names.map(|name| ColumnRange {
+                name,
+                min: f64::NAN,
+                max: f64::NAN,
+                count: 0,
+            });
+            for c in self.samples.iter().filter_map(|s| s.command) {
+                if c.mode() == mode {
+                    for (r, v) in pair.iter_mut().zip(c.values()) {
+                        r.count += 1;
+                        r.min = r.min.min(v);
+                        r.max = r.max.max(v);
+                    }
+                }
+            }
+            if pair[0].count > 0 {
+                out.extend(pair);
+            }
+        }
         out
     }
 
@@ -591,6 +632,60 @@ mod tests {
         }
         assert!(traj(&[0.0, 0.0]).resample(Seconds(0.1)).is_err());
         assert!(t.resample(Seconds(1e-12)).is_err());
+    }
+
+    fn speed(l: f64, r: f64) -> Option<TrackCommand> {
+        Some(TrackCommand::from_values(CommandMode::Velocity, l, r))
+    }
+
+    #[test]
+    fn validate_names_a_non_finite_command() {
+        let mut t = traj(&[0.0, 0.1]);
+        t.samples[1].command = speed(0.1, f64::NAN);
+        let e = t.validate().unwrap_err();
+        assert!(e.to_string().contains("cmd_right_mps is NaN"), "{e}");
+    }
+
+    #[test]
+    fn command_mode_needs_one_mode_on_every_sample() {
+        let mut t = traj(&[0.0, 0.1, 0.2]);
+        assert_eq!(t.command_mode(), None);
+        for s in &mut t.samples {
+            s.command = speed(0.1, 0.2);
+        }
+        assert_eq!(t.command_mode(), Some(CommandMode::Velocity));
+        t.samples[1].command = Some(TrackCommand::zero(CommandMode::Torque));
+        assert_eq!(t.command_mode(), None);
+        t.samples[1].command = None;
+        assert_eq!(t.command_mode(), None);
+        assert_eq!(traj(&[]).command_mode(), None);
+    }
+
+    #[test]
+    fn resample_interpolates_commands_of_one_mode() {
+        let mut t = traj(&[0.0, 1.0]);
+        t.samples[0].command = speed(0.0, 0.2);
+        t.samples[1].command = speed(0.4, 0.2);
+        let r = t.resample(Seconds(0.25)).unwrap();
+        let left: Vec<f64> = r
+            .samples
+            .iter()
+            .map(|s| s.command.unwrap().values()[0])
+            .collect();
+        assert_eq!(left, vec![0.0, 0.1, 0.2, 0.30000000000000004, 0.4]);
+        assert_eq!(r.command_mode(), Some(CommandMode::Velocity));
+    }
+
+    #[test]
+    fn column_ranges_list_the_command_columns_present() {
+        let mut t = traj(&[0.0, 1.0, 2.0]);
+        t.samples[0].command = speed(-0.1, 0.3);
+        t.samples[2].command = speed(0.2, 0.1);
+        let r = t.column_ranges();
+        assert_eq!(r.len(), 11);
+        assert_eq!(r[9].name, "cmd_left_mps");
+        assert_eq!((r[9].min, r[9].max, r[9].count), (-0.1, 0.2, 2));
+        assert_eq!((r[10].min, r[10].max), (0.1, 0.3));
     }
 
     #[test]
