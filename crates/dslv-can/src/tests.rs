@@ -410,6 +410,8 @@ fn recorded_forces_follow_the_profile_through_the_torque_conversion() {
         // 300 N → 300·0.15/(160·0.6) = 0.46875 N·m → 327.8 ‰ of 1.43 N·m → 328 ‰ → 300.3 N.
         assert!((s.drive.left.0 - 300.0).abs() < 1.0, "{s:?}");
         assert!((s.drive.right.0 - 500.0).abs() < 1.0, "{s:?}");
+        // The command recorded is what was sent: the forces of the rounded torques.
+        assert_eq!(s.command, Some(TrackCommand::Forces(s.drive)), "{s:?}");
     }
     let t: Vec<f64> = rig.samples.iter().map(|s| s.t.0).collect();
     assert!(
@@ -1203,6 +1205,16 @@ fn belt_speeds_become_target_velocities_with_inversion_unit_and_clamping() {
         );
         let right = SPEED_R.min(case.max_belt_speed_mps);
         assert!((tr.right.belt_speed.0 - right).abs() < 1e-3, "{s:?}");
+        // The command recorded is the belt speeds sent, after the clamping.
+        assert_eq!(
+            s.command,
+            Some(TrackCommand::from_values(
+                CommandMode::Velocity,
+                SPEED_L,
+                right
+            )),
+            "{s:?}"
+        );
         let now = rig.now;
         rig.gw.stop(now, StopReason::Shutdown);
         let report = rig.run_until_done(Duration::from_secs(1));

@@ -14,7 +14,9 @@ use crate::simulator::Simulator;
 /// see [`Simulator::step`]); the values are read by `config.drive.unit`
 /// ([`SimConfig::program`]). Samples record the drive forces of the step starting at the
 /// sample time: under the `sprocket_speed_degps` reading the values are belt speeds held by
-/// the speed servos, and a sample records the forces the servos apply. `progress`
+/// the speed servos, and a sample records the forces the servos apply. Each sample also
+/// records that step's command in SI (`Sample::command`: belt speeds in m/s under the
+/// speed reading, forces in N under the others). `progress`
 /// receives the fraction done (0..=1) after each sample. The metadata carries the config
 /// as TOML and the seed; `scenario` is left empty for the caller to fill.
 ///
@@ -78,7 +80,8 @@ pub fn simulate_each(
         }
     };
     let sample = |sim: &Simulator, t: f64| -> Result<Sample, SimError> {
-        let drive = sim.forces_for(command(t)?);
+        let c = command(t)?;
+        let drive = sim.forces_for(c);
         if !drive.is_finite() {
             return Err(SimError::NonFiniteDrive {
                 t_s: t,
@@ -91,7 +94,7 @@ pub fn simulate_each(
             state: sim.state(),
             drive,
             tracks: Some(sim.tracks()),
-            command: None,
+            command: Some(c),
         })
     };
     on_sample(&sample(&sim, 0.0)?, if n_samples == 0 { 1.0 } else { 0.0 })?;

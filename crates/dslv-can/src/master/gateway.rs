@@ -540,9 +540,10 @@ pub struct Gateway {
     next_heartbeat: Duration,
     run_start: Duration,
     counts: RunCounts,
-    /// The sample of the last SYNC: its time and, in torque mode, the forces sent (in
-    /// velocity mode the forces come from the torque actual of that SYNC's feedback).
-    pending_sample: Option<(Seconds, Option<DriveForces>)>,
+    /// The sample of the last SYNC: its time and the command sent, in SI (in torque mode
+    /// also the forces recorded; in velocity mode the forces come from the torque actual of
+    /// that SYNC's feedback).
+    pending_sample: Option<(Seconds, TrackCommand)>,
     estimate: VehicleState,
     last_estimate_t: Option<Seconds>,
     halt: StopState,

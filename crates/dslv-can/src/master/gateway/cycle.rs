@@ -137,7 +137,7 @@ impl Gateway {
             self.stop(now, StopReason::Completed);
             return;
         }
-        let (targets, clamped, applied) = match (self.mode, self.profile.setpoint(t)) {
+        let (targets, clamped, sent) = match (self.mode, self.profile.setpoint(t)) {
             (CommandMode::Torque, TrackCommand::Forces(raw)) => self.torque_targets(raw),
             (CommandMode::Velocity, TrackCommand::BeltSpeeds(raw)) => self.velocity_targets(raw),
             (mode, sp) => {
@@ -161,13 +161,13 @@ impl Gateway {
             self.counts.clamped += 1;
         }
         self.counts.cycles += 1;
-        self.pending_sample = Some((t, applied));
+        self.pending_sample = Some((t, sent));
         self.send_commands();
     }
 
     /// Target torques [‰] for the profile's forces, whether any was clamped, and the
-    /// forces the sent values mean (what the recording stores).
-    pub(super) fn torque_targets(&self, raw: DriveForces) -> ([i32; 2], bool, Option<DriveForces>) {
+    /// forces the sent values mean (what the recording stores as drive and command).
+    pub(super) fn torque_targets(&self, raw: DriveForces) -> ([i32; 2], bool, TrackCommand) {
         let max = self.cfg.drive.max_track_force_n;
         let forces = DriveForces {
             left: Newtons(clamp_finite(raw.left.0, max)),
@@ -185,16 +185,14 @@ impl Gateway {
             left: Newtons(self.force_of(0, pms[0])),
             right: Newtons(self.force_of(1, pms[1])),
         };
-        (pms.map(i32::from), clamped, Some(applied))
+        (pms.map(i32::from), clamped, TrackCommand::Forces(applied))
     }
 
     /// Target velocities [drive units] for the profile's belt speeds, clamped to
-    /// `max_belt_speed_mps` (a non-finite speed becomes 0), and whether any was clamped.
-    /// The recorded forces come later, from the drives' torque actual.
-    pub(super) fn velocity_targets(
-        &self,
-        raw: BeltSpeeds,
-    ) -> ([i32; 2], bool, Option<DriveForces>) {
+    /// `max_belt_speed_mps` (a non-finite speed becomes 0), whether any was clamped, and
+    /// the clamped belt speeds (the recorded command). The recorded forces come later,
+    /// from the drives' torque actual.
+    pub(super) fn velocity_targets(&self, raw: BeltSpeeds) -> ([i32; 2], bool, TrackCommand) {
         let max = self.cfg.drive.max_belt_speed_mps;
         let speeds = [
             clamp_finite(raw.left.0, max),
@@ -208,7 +206,8 @@ impl Gateway {
             clamped |= units.abs() >= f64::from(i32::MAX);
             targets[i] = units.round() as i32;
         }
-        (targets, clamped, None)
+        let sent = TrackCommand::from_values(CommandMode::Velocity, speeds[0], speeds[1]);
+        (targets, clamped, sent)
     }
 
     /// Belt speed [m/s] as target velocity of drive `i` in its velocity unit (the unit
@@ -268,10 +267,13 @@ impl Gateway {
         }
         // Velocity mode: the forces the drives' speed loops applied, from the torque
         // actual (0x6077) they sampled at this SYNC.
-        let drive = sent.unwrap_or_else(|| DriveForces {
-            left: Newtons(self.force_of(0, self.drives[0].torque_actual)),
-            right: Newtons(self.force_of(1, self.drives[1].torque_actual)),
-        });
+        let drive = match sent {
+            TrackCommand::Forces(f) => f,
+            TrackCommand::BeltSpeeds(_) => DriveForces {
+                left: Newtons(self.force_of(0, self.drives[0].torque_actual)),
+                right: Newtons(self.force_of(1, self.drives[1].torque_actual)),
+            },
+        };
         let mut left = self.track(0);
         let mut right = self.track(1);
         let gauge = self.cfg.vehicle.track_gauge_m;
@@ -318,7 +320,7 @@ impl Gateway {
             state,
             drive,
             tracks: Some(TrackPair { left, right }),
-            command: None,
+            command: Some(sent),
         });
     }
 }
