@@ -661,7 +661,7 @@ impl SimConfig {
 /// Where `field` (`section.key` or a top-level `key`) is set in the TOML `text`: the
 /// line, shown with a caret under the key, as the TOML parser shows its own errors.
 /// `None` when the text does not set it (the value came from the base config).
-fn locate_key(text: &str, what: &str, field: &str) -> Option<String> {
+pub(crate) fn locate_key(text: &str, what: &str, field: &str) -> Option<String> {
     let (section, key) = field.rsplit_once('.').unwrap_or(("", field));
     let mut current = String::new();
     for (i, line) in text.lines().enumerate() {

@@ -18,6 +18,7 @@
 
 mod config;
 mod error;
+mod excitation;
 mod run;
 mod scenario;
 mod simulator;
@@ -29,6 +30,7 @@ pub use config::{
     TerrainParameters, TrackParameters, VehicleParameters, WaterParameters,
 };
 pub use error::SimError;
+pub use excitation::{Generator, ManoeuvreWeights, Multisine, RandomSteps};
 pub use run::{simulate, simulate_each, trajectory_meta};
 pub use scenario::Scenario;
 pub use simulator::Simulator;

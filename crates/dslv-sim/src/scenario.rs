@@ -1,18 +1,22 @@
-//! The seed paper's named drive scenarios (sections 4.2 and 4.3).
+//! Named drive scenarios: the seed paper's (sections 4.2 and 4.3) and the generated
+//! excitation program, and scenario files.
 
 use serde::{Deserialize, Serialize};
 
 use dslv_types::{DriveExpr, Seconds};
 
-use crate::config::SimConfig;
+use crate::config::{SimConfig, locate_key};
 use crate::error::SimError;
+use crate::excitation::{Generator, RandomSteps};
 
-/// A named run: the two drive expressions, a duration and the configuration.
+/// A named run: the two drive expressions, a duration and the configuration, and for a
+/// generated program the generator that drew the expressions.
 ///
 /// In the seed's scenarios the inner track of the turn is the left one.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Scenario {
-    /// Scenario name (`constant`, `variable`, `prototype`, or a file's own name).
+    /// Scenario name (`constant`, `variable`, `prototype`, `excitation`, or a file's own
+    /// name).
     pub name: String,
     /// Left (inner) track drive expression; its values are read by `config.drive.unit`.
     pub left: DriveExpr,
@@ -20,8 +24,12 @@ pub struct Scenario {
     pub right: DriveExpr,
     /// Length of the run \[s\].
     pub duration: Seconds,
-    /// The vehicle, soil and integration settings.
+    /// The vehicle, soil and integration settings. In a generated scenario `config.seed`
+    /// is the generator's seed: one seed per run, recorded as the trajectory's seed.
     pub config: SimConfig,
+    /// The generator of `left` and `right` (drawn for `duration`), or `None` for written
+    /// expressions.
+    pub generator: Option<Generator>,
 }
 
 /// The TOML form of a scenario (`configs/scenarios/*.toml`).
@@ -31,18 +39,26 @@ struct ScenarioFile {
     name: String,
     /// `full_scale` or `prototype`: the base configuration the `[config]` table overrides.
     base: String,
-    left: DriveExpr,
-    right: DriveExpr,
+    #[serde(default)]
+    left: Option<DriveExpr>,
+    #[serde(default)]
+    right: Option<DriveExpr>,
     duration_s: f64,
+    /// Instead of `left` and `right`: a generated program.
+    #[serde(default)]
+    generator: Option<Generator>,
     #[serde(default)]
     config: Option<toml::Table>,
 }
 
-const KNOWN: &str = "constant, variable, prototype";
+const KNOWN: &str = "constant, variable, prototype, excitation";
+
+/// Length of the built-in `excitation` program \[s\].
+const EXCITATION_DURATION_S: f64 = 600.0;
 
 impl Scenario {
     /// The names [`Scenario::named`] knows.
-    pub const NAMES: [&'static str; 3] = ["constant", "variable", "prototype"];
+    pub const NAMES: [&'static str; 4] = ["constant", "variable", "prototype", "excitation"];
 
     /// One of the seed paper's scenarios:
     /// - `constant`: inner STEP(Time,0,0,0.01,50), outer STEP(Time,0,0,0.01,80), 180 s
@@ -50,10 +66,22 @@ impl Scenario {
     /// - `variable`: inner STEP(Time,0,0,0.01,50)+STEP(Time,0.1,0,20,30), outer
     ///   STEP(Time,0,0,0.01,100)+STEP(Time,0.1,0,20,30), 120 s (Figure 10b);
     /// - `prototype`: the 2:1 scaled vehicle, inner STEP(Time,0,0,0.01,50)+STEP(Time,25,0,26,30),
-    ///   outer STEP(Time,0,0,0.01,80)+STEP(Time,25,0,26,-30), 100 s (section 4.3).
+    ///   outer STEP(Time,0,0,0.01,80)+STEP(Time,25,0,26,-30), 100 s (section 4.3);
+    /// - `excitation`: a generated random-steps program ([`RandomSteps`] defaults, seed 1)
+    ///   on the full-scale vehicle, 600 s: forward and reverse runs, gentle and tight
+    ///   turns both ways, pivot turns and stops, fast and slow ramps, up to 150 deg/s.
+    ///   [`Scenario::with_seed`] and [`Scenario::with_duration`] draw it anew.
     ///
     /// Errors: [`SimError::UnknownScenario`].
     pub fn named(name: &str) -> Result<Scenario, SimError> {
+        if name == "excitation" {
+            return Scenario::generated(
+                name,
+                Generator::RandomSteps(RandomSteps::default()),
+                Seconds(EXCITATION_DURATION_S),
+                SimConfig::default(),
+            );
+        }
         let (left, right, duration, config) = match name {
             "constant" => (
                 "STEP(Time,0,0,0.01,50)",
@@ -92,11 +120,69 @@ impl Scenario {
             right: parse(right)?,
             duration: Seconds(duration),
             config,
+            generator: None,
         })
     }
 
-    /// Parses a scenario file: `name`, `base` (`full_scale` | `prototype`), `left`, `right`,
-    /// `duration_s` and an optional `[config]` table over the base configuration.
+    /// A scenario whose drives `generator` draws for `duration`; `config.seed` becomes the
+    /// generator's seed.
+    ///
+    /// Errors: the generator's (see [`Generator::generate`]).
+    pub fn generated(
+        name: &str,
+        generator: Generator,
+        duration: Seconds,
+        mut config: SimConfig,
+    ) -> Result<Scenario, SimError> {
+        let (left, right) = generator.generate(duration)?;
+        config.seed = generator.seed();
+        Ok(Scenario {
+            name: name.to_string(),
+            left,
+            right,
+            duration,
+            config,
+            generator: Some(generator),
+        })
+    }
+
+    /// The scenario with seed `seed`: a generated scenario's program drawn anew with it
+    /// (and `config.seed` set to it); a written one keeps its drives and takes the seed as
+    /// `config.seed` (the soil strength field's).
+    ///
+    /// Errors: the generator's.
+    pub fn with_seed(self, seed: u64) -> Result<Scenario, SimError> {
+        match &self.generator {
+            Some(g) => Scenario::generated(&self.name, g.with_seed(seed), self.duration, self.config),
+            None => Ok(Scenario {
+                config: SimConfig { seed, ..self.config },
+                ..self
+            }),
+        }
+    }
+
+    /// The scenario `duration` long: a generated program is drawn anew for it (the same
+    /// seed gives the same start), a written one is cut or extended.
+    ///
+    /// Errors: [`SimError::InvalidDuration`], the generator's.
+    pub fn with_duration(self, duration: Seconds) -> Result<Scenario, SimError> {
+        if !(duration.0.is_finite() && duration.0 >= 0.0) {
+            return Err(SimError::InvalidDuration(duration.0));
+        }
+        match &self.generator {
+            Some(g) => Scenario::generated(&self.name, g.clone(), duration, self.config),
+            None => Ok(Scenario { duration, ..self }),
+        }
+    }
+
+    /// Parses a scenario file: `name`, `base` (`full_scale` | `prototype`), either `left`
+    /// and `right` or a `[generator]` table, `duration_s` and an optional `[config]` table
+    /// over the base configuration. A generator's seed is the run's `config.seed`; a
+    /// `[config]` seed that differs from it is an error.
+    ///
+    /// Errors: [`SimError::Toml`] (syntax, unknown keys, drives missing or given twice),
+    /// [`SimError::InvalidConfig`] (a value out of range, located in `text`),
+    /// [`SimError::InvalidDuration`].
     pub fn from_toml_str(text: &str, what: &str) -> Result<Scenario, SimError> {
         let toml_err = |message: String| SimError::Toml {
             what: what.to_string(),
@@ -115,6 +201,11 @@ impl Scenario {
         if !(file.duration_s.is_finite() && file.duration_s >= 0.0) {
             return Err(SimError::InvalidDuration(file.duration_s));
         }
+        let config_seed = file
+            .config
+            .as_ref()
+            .and_then(|t| t.get("seed"))
+            .and_then(toml::Value::as_integer);
         let config = match file.config {
             Some(table) => {
                 let text = toml::to_string(&table).map_err(|e| toml_err(e.to_string()))?;
@@ -122,13 +213,38 @@ impl Scenario {
             }
             None => base,
         };
-        Ok(Scenario {
-            name: file.name,
-            left: file.left,
-            right: file.right,
-            duration: Seconds(file.duration_s),
-            config,
-        })
+        let duration = Seconds(file.duration_s);
+        match (file.left, file.right, file.generator) {
+            (Some(left), Some(right), None) => Ok(Scenario {
+                name: file.name,
+                left,
+                right,
+                duration,
+                config,
+                generator: None,
+            }),
+            (None, None, Some(generator)) => {
+                if let Some(seed) = config_seed
+                    && u64::try_from(seed).ok() != Some(generator.seed())
+                {
+                    return Err(SimError::InvalidConfig {
+                        field: "seed",
+                        value: seed.to_string(),
+                        expected: "the generator's seed (or no [config] seed): one seed per run",
+                        location: None,
+                    }
+                    .located(|_| locate_key(text, what, "config.seed")));
+                }
+                Scenario::generated(&file.name, generator, duration, config)
+                    .map_err(|e| e.located(|field| locate_key(text, what, field)))
+            }
+            (_, _, Some(_)) => Err(toml_err(
+                "give either left and right, or a [generator] table, not both".into(),
+            )),
+            _ => Err(toml_err(
+                "give both left and right drive expressions, or a [generator] table".into(),
+            )),
+        }
     }
 
     /// Reads a scenario file (see [`Scenario::from_toml_str`]).
@@ -153,7 +269,7 @@ mod tests {
         }
         let e = Scenario::named("spiral").expect_err("unknown");
         assert!(
-            e.to_string().contains("constant, variable, prototype"),
+            e.to_string().contains("constant, variable, prototype, excitation"),
             "{e}"
         );
     }
@@ -168,7 +284,79 @@ mod tests {
             assert_eq!(from_file.right.source(), built_in.right.source(), "{n}");
             assert_eq!(from_file.duration, built_in.duration, "{n}");
             assert_eq!(from_file.config, built_in.config, "{n}");
+            assert_eq!(from_file.generator, built_in.generator, "{n}");
         }
+    }
+
+    #[test]
+    fn the_multisine_example_file_loads_and_generates_sines() {
+        let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs/scenarios");
+        let s = Scenario::load(&dir.join("multisine.toml")).expect("multisine.toml");
+        assert!(matches!(s.generator, Some(Generator::Multisine(_))));
+        assert!(s.left.source().contains("SIN("), "{}", s.left);
+        assert_eq!(s.config.seed, s.generator.as_ref().map_or(0, Generator::seed));
+    }
+
+    #[test]
+    fn excitation_is_regenerated_by_seed_and_duration_bit_for_bit() {
+        let one = Scenario::named("excitation").expect("excitation");
+        assert_eq!(one.duration, Seconds(600.0));
+        assert_eq!(one.config.seed, 1);
+        let again = Scenario::named("excitation").expect("excitation").with_seed(1).expect("seed");
+        assert_eq!(again, one, "the same seed gives the same program");
+        let two = one.clone().with_seed(2).expect("seed 2");
+        assert_ne!(two.left.source(), one.left.source());
+        assert_eq!(two.config.seed, 2);
+        assert_eq!(two.generator.as_ref().map(Generator::seed), Some(2));
+        let short = two.clone().with_duration(Seconds(60.0)).expect("60 s");
+        assert_eq!(short.duration, Seconds(60.0));
+        assert!(short.left.source().len() < two.left.source().len());
+        // A shorter program of the same seed starts the same way.
+        for t in [0.0, 5.0, 20.0, 40.0] {
+            assert_eq!(short.left.eval(t), two.left.eval(t), "t = {t}");
+        }
+        // A written scenario takes the seed as the soil field's and keeps its drives.
+        let c = Scenario::named("constant").expect("constant").with_seed(9).expect("seed");
+        assert_eq!(c.config.seed, 9);
+        assert_eq!(c.left.source(), "STEP(Time,0,0,0.01,50)");
+        assert!(matches!(
+            c.with_duration(Seconds(f64::NAN)),
+            Err(SimError::InvalidDuration(_))
+        ));
+    }
+
+    #[test]
+    fn scenario_files_need_drives_or_a_generator_and_name_bad_generator_fields() {
+        let head = "name = \"x\"\nbase = \"full_scale\"\nduration_s = 10.0\n";
+        let e = Scenario::from_toml_str(head, "x.toml").expect_err("no drives");
+        assert!(e.to_string().contains("[generator]"), "{e}");
+        let both = format!("left = \"1\"\nright = \"1\"\n{head}[generator]\nkind = \"multisine\"\n");
+        let e = Scenario::from_toml_str(&both, "x.toml").expect_err("both");
+        assert!(e.to_string().contains("not both"), "{e}");
+        let unknown = format!("{head}[generator]\nkind = \"random-steps\"\nholds = 3\n");
+        let e = Scenario::from_toml_str(&unknown, "x.toml").expect_err("unknown key");
+        assert!(e.to_string().contains("holds"), "{e}");
+        let kind = format!("{head}[generator]\nkind = \"chirp\"\n");
+        let e = Scenario::from_toml_str(&kind, "x.toml").expect_err("unknown kind");
+        assert!(e.to_string().contains("chirp"), "{e}");
+        let bad = format!("{head}[generator]\nkind = \"random-steps\"\nhold_s = [4.0, 1.0]\n");
+        let e = Scenario::from_toml_str(&bad, "x.toml").expect_err("unordered");
+        let msg = e.to_string();
+        assert!(msg.contains("generator.hold_s = [4, 1]"), "{msg}");
+        assert!(msg.contains("line 6") && msg.contains('^'), "{msg}");
+        let weights = format!(
+            "{head}[generator]\nkind = \"random-steps\"\n[generator.weights]\nstop = -2.0\n"
+        );
+        let e = Scenario::from_toml_str(&weights, "x.toml").expect_err("negative weight");
+        let msg = e.to_string();
+        assert!(msg.contains("generator.weights.stop = -2") && msg.contains("line 7"), "{msg}");
+        let seed = format!(
+            "{head}[generator]\nkind = \"random-steps\"\nseed = 3\n[config]\nseed = 4\n"
+        );
+        let e = Scenario::from_toml_str(&seed, "x.toml").expect_err("two seeds");
+        assert!(e.to_string().contains("seed = 4"), "{e}");
+        let same = seed.replace("seed = 4", "seed = 3");
+        assert_eq!(Scenario::from_toml_str(&same, "x.toml").expect("one seed").config.seed, 3);
     }
 
     #[test]
