@@ -15,8 +15,8 @@ use dslv_types::{Seconds, Trajectory};
 use indicatif::{MultiProgress, ProgressBar, ProgressStyle};
 
 use crate::report::{
-    self, ConfigText, ExperimentResult, Hyper, MethodResult, RunReport, StagedDir, StateResult,
-    Traces,
+    self, ConfigText, ExperimentResult, GenModel, GenTest, Generalisation, Hyper, MethodResult,
+    RunReport, StagedDir, StateResult, Traces,
 };
 
 /// The experiments of the paper's section 4, in its order.
@@ -209,7 +209,7 @@ pub fn run(args: Args) -> Result<()> {
 
     let bars = MultiProgress::new();
     let overall = bars.add(ProgressBar::new(
-        (EXPERIMENTS.len() * (1 + methods.len()) + 1) as u64,
+        (EXPERIMENTS.len() * (1 + methods.len()) + 2) as u64,
     ));
     overall.set_style(bar_style(
         "{prefix:>10} [{bar:30}] {pos}/{len} {msg} ({elapsed})",
@@ -310,6 +310,10 @@ pub fn run(args: Args) -> Result<()> {
         });
     }
 
+    overall.set_message("generalisation: excitation runs");
+    let generalisation = generalisation(mode, args.seed, &bars, &data_dir, &model_dir)?;
+    overall.inc(1);
+
     overall.set_message("writing the report");
     let run = RunReport {
         mode: mode.name().into(),
@@ -322,6 +326,7 @@ pub fn run(args: Args) -> Result<()> {
         threads,
         configs,
         experiments,
+        generalisation: Some(generalisation),
     };
     let plot_bar = bars.add(ProgressBar::new_spinner());
     plot_bar.set_prefix("plot");
@@ -336,6 +341,169 @@ pub fn run(args: Args) -> Result<()> {
     overall.finish_with_message("done");
     print_summary(&run, &out);
     Ok(())
+}
+
+/// Length of the excitation runs of the generalisation experiment [s] (`--tiny`: 60 s).
+const EXCITATION_S: f64 = 600.0;
+const TINY_EXCITATION_S: f64 = 60.0;
+
+/// Simulates one run of the generalisation experiment and saves it as data/NAME.msgpack.
+fn simulate_saved(
+    bars: &MultiProgress,
+    scenario: &Scenario,
+    name: &str,
+    duration: Seconds,
+    data_dir: &Path,
+) -> Result<Trajectory> {
+    let sim_bar = bars.add(ProgressBar::new(1000));
+    sim_bar.set_style(bar_style("{prefix:>10} [{bar:30}] {percent:>3}% {msg}"));
+    sim_bar.set_prefix("simulate");
+    sim_bar.set_message(format!("{name}, {} s", duration.0));
+    let mut t = simulate(
+        &scenario.config,
+        &scenario.left,
+        &scenario.right,
+        duration,
+        &mut |f| sim_bar.set_position((f.clamp(0.0, 1.0) * 1000.0) as u64),
+    )
+    .with_context(|| format!("simulating {name}"))?;
+    sim_bar.finish_and_clear();
+    t.meta.scenario = name.into();
+    t.write(data_dir.join(format!("{name}.msgpack")))
+        .with_context(|| format!("saving the {name} dataset"))?;
+    Ok(t)
+}
+
+/// The generalisation experiment: every model kind trained on excitation seed 1, free
+/// runs on the paper's three drive programs (all on the full-scale vehicle) and on
+/// excitation seed 2.
+fn generalisation(
+    mode: Mode,
+    seed: u64,
+    bars: &MultiProgress,
+    data_dir: &Path,
+    model_dir: &Path,
+) -> Result<Generalisation> {
+    let exc_s = Seconds(match mode {
+        Mode::Tiny => TINY_EXCITATION_S,
+        _ => EXCITATION_S,
+    });
+    let excitation = |n: u64| -> Result<Scenario> {
+        Scenario::named("excitation")
+            .and_then(|s| s.with_seed(n))
+            .and_then(|s| s.with_duration(exc_s))
+            .with_context(|| format!("generating excitation seed {n}"))
+    };
+    let train_run = simulate_saved(bars, &excitation(1)?, "excitation-1", exc_s, data_dir)?;
+    let gauge = excitation(1)?.config.tracks.centre_distance_m;
+
+    let mut config = TrainConfig::default();
+    match mode {
+        Mode::Tiny => (config.pso.population, config.pso.iterations) = TINY_SWARM,
+        Mode::Quick => (config.pso.population, config.pso.iterations) = QUICK_DEFAULT_SWARM,
+        Mode::Paper => {}
+    }
+    config.pso.seed = seed;
+    let method = Method {
+        key: "svr",
+        label: "svr",
+        config,
+    };
+    let mut models: Vec<(GenModel, dslv_svr::AnyModel)> = Vec::new();
+    let (svr, _, secs) = train(bars, "excitation-1", &method, &train_run)?;
+    models.push((gen_model("svr", secs), dslv_svr::AnyModel::Svr(svr)));
+    let runs = std::slice::from_ref(&train_run);
+    let fraction = method.config.train_fraction;
+    let t0 = Instant::now();
+    let (icr, _) = dslv_svr::IcrModel::identify(runs, fraction)
+        .context("identifying the ICR model on excitation seed 1")?;
+    models.push((gen_model("icr", t0.elapsed().as_secs_f64()), dslv_svr::AnyModel::Icr(icr)));
+    let t0 = Instant::now();
+    let (arx, _) = dslv_svr::ArxModel::fit(runs, method.config.features, fraction)
+        .context("fitting the ARX model on excitation seed 1")?;
+    models.push((gen_model("arx", t0.elapsed().as_secs_f64()), dslv_svr::AnyModel::Arx(arx)));
+    for (m, model) in &models {
+        model
+            .save(&model_dir.join(format!("generalisation-{}.msgpack", m.label)))
+            .with_context(|| format!("saving the {} model", m.label))?;
+    }
+
+    let cap = |d: Seconds| match mode {
+        Mode::Tiny => Seconds(d.0.min(TINY_DURATION_S)),
+        _ => d,
+    };
+    let mut tests = Vec::new();
+    for name in ["constant", "variable", "prototype"] {
+        let mut s = Scenario::named(name).with_context(|| format!("loading {name}"))?;
+        let description = if name == "prototype" {
+            // The prototype's reciprocating program on the full-scale vehicle the models
+            // were trained on.
+            s.config = dslv_sim::SimConfig::default();
+            "the seed's prototype drive program (section 4.3) on the full-scale vehicle".to_string()
+        } else {
+            format!("the seed's {name} drive program (section 4.2)")
+        };
+        let run_name = format!("{name}-program");
+        let t = simulate_saved(bars, &s, &run_name, cap(s.duration), data_dir)?;
+        tests.push((run_name, description, t));
+    }
+    let t = simulate_saved(bars, &excitation(2)?, "excitation-2", exc_s, data_dir)?;
+    tests.push((
+        "excitation-2".into(),
+        format!("another excitation program (seed 2, {} s)", exc_s.0),
+        t,
+    ));
+
+    let mut out = Vec::new();
+    for (name, description, t) in tests {
+        let one = std::slice::from_ref(&t);
+        let mut pose = Vec::new();
+        let mut free_runs_xy = Vec::new();
+        for (m, model) in &models {
+            let model = model.as_model();
+            let e = evaluate(model, one, EvalBlock::Whole)
+                .with_context(|| format!("evaluating {} on {name}", m.label))?;
+            pose.push(e.pose);
+            let features = model.features();
+            let inputs: Vec<[f64; 2]> = t.samples[..t.samples.len().saturating_sub(1)]
+                .iter()
+                .map(|x| features.drive_input(x).unwrap_or([f64::NAN; 2]))
+                .collect();
+            let mut xy = vec![(t.samples[0].state.x.0, t.samples[0].state.y.0)];
+            xy.extend(
+                model
+                    .free_run(&t.samples[0].state, &inputs)
+                    .iter()
+                    .map(|s| (s.x.0, s.y.0)),
+            );
+            free_runs_xy.push(xy);
+        }
+        let dr = dslv_svr::IcrModel::nominal(gauge, models[0].1.as_model().sample_interval_s());
+        let dead_reckoning = evaluate(&dr, one, EvalBlock::Whole).ok().map(|e| e.pose);
+        out.push(GenTest {
+            dataset_file: format!("data/{name}.msgpack"),
+            name,
+            description,
+            pose,
+            dead_reckoning,
+            truth_xy: t.samples.iter().map(|s| (s.state.x.0, s.state.y.0)).collect(),
+            free_runs_xy,
+        });
+    }
+    Ok(Generalisation {
+        train_run: format!("excitation seed 1, {} s", exc_s.0),
+        train_file: "data/excitation-1.msgpack".into(),
+        models: models.into_iter().map(|(m, _)| m).collect(),
+        tests: out,
+    })
+}
+
+fn gen_model(label: &str, train_seconds: f64) -> GenModel {
+    GenModel {
+        label: label.into(),
+        model_file: format!("models/generalisation-{label}.msgpack"),
+        train_seconds,
+    }
 }
 
 fn bar_style(template: &str) -> ProgressStyle {

@@ -236,7 +236,7 @@ pub fn baseline_summary(r: &BaselineReport) -> String {
 /// The per-model summary printed after training.
 pub fn summary(r: &TrainReport) -> String {
     let mut s = format!(
-        "trained on {} {}, {} training pairs (dt {} s), {} features, {} threads, {:.1} s\n",
+        "trained on {} {}, {} training pairs{} (dt {} s), {} features, {} threads, {:.1} s\n",
         r.trajectories,
         if r.trajectories == 1 {
             "trajectory"
@@ -244,6 +244,14 @@ pub fn summary(r: &TrainReport) -> String {
             "trajectories"
         },
         r.training_pairs,
+        if r.search_stride > 1 {
+            format!(
+                " (the search on every {}th, the final fits on all with C / {})",
+                r.search_stride, r.search_stride
+            )
+        } else {
+            String::new()
+        },
         cli::fmt_seconds(r.sample_interval_s),
         r.features.name(),
         r.threads,

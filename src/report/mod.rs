@@ -7,6 +7,7 @@
 mod doc;
 mod figures;
 mod format;
+mod generalisation;
 mod metrics;
 mod output;
 mod paper;
@@ -20,6 +21,7 @@ use anyhow::{Context, Result};
 use dslv_types::Trajectory;
 
 use doc::{Figure, render_html, render_markdown};
+pub use generalisation::{GenModel, GenTest, Generalisation};
 pub use output::StagedDir;
 
 /// Everything a `dslv reproduce` run measured.
@@ -46,6 +48,8 @@ pub struct RunReport {
     pub configs: Vec<ConfigText>,
     /// The experiments, in order.
     pub experiments: Vec<ExperimentResult>,
+    /// Models trained on an excitation run, scored on runs they never saw.
+    pub generalisation: Option<Generalisation>,
 }
 
 /// A configuration, as the report prints it.
@@ -175,7 +179,20 @@ pub fn write(dir: &Path, run: &RunReport, progress: &mut dyn FnMut(&str)) -> Res
         }
         figures.push(figs);
     }
-    let blocks = tables::document(run, figures);
+    let mut gen_figures = Vec::new();
+    if let Some(g) = &run.generalisation {
+        for (stem, caption, spec) in generalisation::figure_specs(g) {
+            progress(&stem);
+            let svg_markup = plot::render(&spec, &plots, &stem)?;
+            gen_figures.push(Figure {
+                caption,
+                svg: format!("plots/{stem}.svg"),
+                png: format!("plots/{stem}.png"),
+                svg_markup,
+            });
+        }
+    }
+    let blocks = tables::document(run, figures, gen_figures);
     let title = "dslv reproduce: the seed paper's section 4 on our virtual prototype";
     write_file(&dir.join("report.md"), &render_markdown(&blocks))?;
     write_file(&dir.join("report.html"), &render_html(title, &blocks))?;
@@ -294,6 +311,7 @@ pub(crate) mod testing {
                 dataset_file: "data/constant.msgpack".into(),
                 methods: vec![method("paper"), method("default")],
             }],
+            generalisation: None,
         }
     }
 }

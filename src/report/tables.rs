@@ -11,7 +11,11 @@ const FIT_HORIZONS: [&str; 4] = ["10 steps", "50 steps", "200 steps", "whole tes
 
 /// The whole report document; `figures[i]` are the rendered figures of experiment `i`,
 /// in [`figure_specs`] order.
-pub fn document(run: &RunReport, figures: Vec<Vec<Figure>>) -> Vec<Block> {
+pub fn document(
+    run: &RunReport,
+    figures: Vec<Vec<Figure>>,
+    generalisation_figures: Vec<Figure>,
+) -> Vec<Block> {
     let mut b = vec![Block::Heading(
         1,
         "Reproducing the seed paper's section 4 with dslv".into(),
@@ -42,6 +46,9 @@ pub fn document(run: &RunReport, figures: Vec<Vec<Figure>>) -> Vec<Block> {
     b.push(Block::Table(summary_table(run)));
     for (exp, figs) in run.experiments.iter().zip(figures) {
         experiment_blocks(&mut b, exp, figs);
+    }
+    if let Some(g) = &run.generalisation {
+        b.extend(super::generalisation::blocks(g, generalisation_figures));
     }
     b.push(Block::Heading(2, "Configuration and version".into()));
     b.push(Block::List(vec![

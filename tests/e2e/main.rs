@@ -9,6 +9,7 @@ mod common;
 mod can;
 mod configs;
 mod dataset;
+mod generalise;
 mod profile;
 mod reproduce;
 mod safety;

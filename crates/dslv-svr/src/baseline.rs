@@ -29,6 +29,17 @@ use crate::pipeline;
 /// unknowns count as not identified by the data.
 const MIN_CONDITION: f64 = 1e-10;
 
+/// How long the commands must have held before a sample counts as a steady response for
+/// the ICR identification \[s\].
+pub const SETTLE_S: f64 = 2.0;
+
+/// Two commands closer than this \[m/s\] count as the same (a held command).
+const HELD_TOL: f64 = 1e-6;
+
+fn same(a: [f64; 2], b: [f64; 2]) -> bool {
+    (a[0] - b[0]).abs() <= HELD_TOL && (a[1] - b[1]).abs() <= HELD_TOL
+}
+
 /// How a baseline was identified.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct BaselineReport {
@@ -86,7 +97,8 @@ impl IcrModel {
     ///
     /// Every pair of samples gives three equations linear in (y_l, y_r, x_ICR, d_X, d_Y),
     /// from the commanded belt speeds of the first and the measured body velocities
-    /// (vx, vy, ω) and heading θ of the second:
+    /// (vx, vy, ω) and heading θ of the second, where the command has held for
+    /// [`SETTLE_S`] (steady responses only):
     /// vx − V_l = ω·y_l + c·d_X + s·d_Y, vx − V_r = ω·y_r + c·d_X + s·d_Y,
     /// vy = −ω·x_ICR − s·d_X + c·d_Y (c = cos θ, s = sin θ).
     ///
@@ -116,8 +128,19 @@ impl IcrModel {
             // The velocities a command produces show in the next sample: pair the
             // command of sample i with the state of sample i + 1 (as `predict_next`
             // maps them).
-            for w in t.samples[..k].windows(2) {
+            // Only steady responses, as Martínez et al. identify from stationary ones:
+            // the commands have held for SETTLE_S (transients are the drives' and the
+            // hull's dynamics, which a kinematic model does not describe).
+            let settle = ((SETTLE_S / dt).round() as usize).max(1);
+            for (i, w) in t.samples[..k].windows(2).enumerate() {
                 let Some(cmd) = w[0].command else { continue };
+                if i < settle
+                    || t.samples[i - settle..=i]
+                        .iter()
+                        .any(|p| p.command.is_none_or(|c| !same(c.values(), cmd.values())))
+                {
+                    continue;
+                }
                 let [vl, vr] = cmd.values();
                 let st = &w[1].state;
                 let (sn, cs) = st.theta.0.sin_cos();
@@ -126,6 +149,15 @@ impl IcrModel {
                 rows.push([0.0, w, 0.0, cs, sn, st.vx.0 - vr]);
                 rows.push([0.0, 0.0, -w, -sn, cs, st.vy.0]);
             }
+        }
+        if rows.is_empty() {
+            return Err(SvrError::Unidentifiable {
+                kind: "icr",
+                reason: format!(
+                    "no command in the training blocks holds for {SETTLE_S} s, so there is no \
+                     steady response to identify from"
+                ),
+            });
         }
         let p = least_squares(&rows, 5, "icr")?;
         let (y_l, y_r) = (p[0], p[1]);
@@ -282,6 +314,7 @@ impl ArxModel {
             features,
             pipeline::Scaling::TrainBlock,
             train_fraction,
+            false,
         )?;
         if set.pairs.len() < features.input_len() + 2 {
             return Err(SvrError::NotEnoughPairs {
@@ -512,8 +545,10 @@ mod tests {
             assert!((a - b).abs() < 1e-9, "{a} vs {b}");
         }
         assert!(report.residual_rms.iter().all(|(_, r)| *r < 1e-9));
-        // split_index keeps two samples for a test block: 898 samples, 897 pairs.
-        assert_eq!(report.rows, 897);
+        // split_index keeps two samples for a test block: 898 samples, 897 pairs; of each
+        // 30-sample hold of a command the last 10 have held it for 2 s (the last hold is
+        // cut at 897: 7).
+        assert_eq!(report.rows, 29 * 10 + 7);
     }
 
     #[test]

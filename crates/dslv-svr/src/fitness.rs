@@ -65,6 +65,9 @@ pub enum SearchMethod {
     Bayes,
 }
 
+/// The default [`SearchBox::max_pairs`].
+pub const DEFAULT_MAX_PAIRS: usize = 1400;
+
 /// The box of (C, ε, σ) the swarm searches, in natural units (ε in scaled target units,
 /// σ in scaled input units; γ = 1/(2σ²)).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -87,6 +90,15 @@ pub struct SearchBox {
     /// Omitted = no cap.
     #[serde(default)]
     pub epsilon_cap: Option<f64>,
+    /// The most pairs a fit inside the search may use (≥ 10; absent: all). With more
+    /// training pairs than this, every fold of the fitness keeps every k-th pair of its
+    /// fit and validation parts (k the smallest stride that brings the largest fit part
+    /// under the limit), and the final models are fitted on every training pair with C
+    /// divided by k, so that C weighs each pair's loss against the margin as it did in
+    /// the search. An SMO solve grows about with the square of the pairs, so a 600 s run
+    /// at 0.1 s (4,200 training pairs) searches 9× faster at 1,400.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub max_pairs: Option<usize>,
 }
 
 impl Default for SearchBox {
@@ -100,6 +112,7 @@ impl Default for SearchBox {
             upper: [1000.0, 0.1, 5.0],
             c_floor: 1e-3,
             epsilon_cap: Some(0.1),
+            max_pairs: Some(DEFAULT_MAX_PAIRS),
         }
     }
 }
@@ -115,6 +128,7 @@ impl SearchBox {
             upper: [10.0, 10.0, 0.7],
             c_floor: 1e-3,
             epsilon_cap: None,
+            max_pairs: None,
         }
     }
 
@@ -126,6 +140,11 @@ impl SearchBox {
                 reason,
             })
         };
+        if let Some(m) = self.max_pairs
+            && m < 10
+        {
+            return bad("max_pairs", format!("must be at least 10, got {m}"));
+        }
         let names = ["C", "epsilon", "sigma"];
         for (d, (&lo, &hi)) in self.lower.iter().zip(&self.upper).enumerate() {
             if !(lo.is_finite() && hi.is_finite() && lo <= hi) {

@@ -68,6 +68,12 @@ pub struct TrainConfig {
     /// Inputs and targets of the six models (`auto`: the recorded commands for
     /// speed-commanded runs, the developed forces otherwise).
     pub features: FeatureChoice,
+    /// Fit a linear least-squares model of the same features first and let the six SVRs
+    /// learn what it leaves (a semi-parametric model: the linear part carries the
+    /// kinematics that extrapolate, the kernels the nonlinear rest, and where the data
+    /// says nothing the kernels fall back to 0 rather than to a constant). On in the
+    /// default; off in the paper's method.
+    pub linear_prior: bool,
     /// Where the min-max scaling comes from.
     pub scaling: Scaling,
     /// Share of each trajectory's samples (from its start) in the training block; the
@@ -92,6 +98,7 @@ impl Default for TrainConfig {
     fn default() -> Self {
         Self {
             features: FeatureChoice::Auto,
+            linear_prior: true,
             scaling: Scaling::TrainBlockQuartiles,
             train_fraction: 0.7,
             fitness: FitnessMode::default(),
@@ -111,6 +118,7 @@ impl TrainConfig {
     pub fn paper() -> Self {
         Self {
             features: FeatureChoice::Paper,
+            linear_prior: false,
             scaling: Scaling::WholeSeries,
             train_fraction: 0.7,
             fitness: FitnessMode::TrainMse {},
@@ -244,6 +252,7 @@ pub fn training_pairs_csv(
         features,
         config.scaling,
         config.train_fraction,
+        config.linear_prior,
     )?;
     let mut out: Vec<&str> = features.input_names().to_vec();
     out.extend(features.target_names());
@@ -311,6 +320,10 @@ pub struct MotionModel {
     /// For the `commands` feature set: the mode of the training runs' commands.
     #[serde(default)]
     command_mode: Option<CommandMode>,
+    /// The linear prior per target (raw-input coefficients, then the intercept), whose
+    /// prediction the SVRs' is added to; absent without one.
+    #[serde(default)]
+    linear: Option<Vec<Vec<f64>>>,
     sample_interval_s: f64,
     input_scaler: MinMaxScaler,
     target_scaler: MinMaxScaler,
@@ -376,6 +389,9 @@ pub struct TrainReport {
     pub trajectories: usize,
     /// Training pairs (all training blocks).
     pub training_pairs: usize,
+    /// The search's subsampling stride k (`search.max_pairs`; 1: every pair). The final
+    /// fits use every pair with C / k.
+    pub search_stride: usize,
     /// Sampling interval of the data \[s\].
     pub sample_interval_s: f64,
     /// Rayon threads used.
@@ -410,6 +426,7 @@ impl MotionModel {
             features,
             config.scaling,
             config.train_fraction,
+            config.linear_prior,
         )?;
         let (folds, in_sample) = match config.fitness {
             FitnessMode::TrainMse {} => (pipeline::train_fold(&set.pairs), true),
@@ -436,6 +453,19 @@ impl MotionModel {
                 });
             }
         }
+        // The search's subsample (search.max_pairs): every k-th pair of each fold.
+        let largest = folds.iter().map(|f| f.fit.len()).max().unwrap_or(0);
+        let stride = match config.search.max_pairs {
+            Some(m) if largest > m => largest.div_ceil(m),
+            _ => 1,
+        };
+        let folds: Vec<pipeline::Fold> = folds
+            .into_iter()
+            .map(|f| pipeline::Fold {
+                fit: f.fit.into_iter().step_by(stride).collect(),
+                validate: f.validate.into_iter().step_by(stride).collect(),
+            })
+            .collect();
         let fold_data = FoldData::build(&folds, &set.x, &set.y, in_sample)?;
         let full = SquaredDistances::new(&set.x)?;
         let names = features.target_names();
@@ -492,6 +522,7 @@ impl MotionModel {
                 ys,
                 &SvrParams {
                     max_iterations: None,
+                    c: hyper.params(&config.solver).c / stride as f64,
                     ..hyper.params(&config.solver)
                 },
                 None,
@@ -522,6 +553,7 @@ impl MotionModel {
         let model = MotionModel {
             features,
             command_mode: set.command_mode,
+            linear: set.linear.clone(),
             sample_interval_s: set.sample_interval,
             input_scaler: set.input_scaler,
             target_scaler: set.target_scaler,
@@ -534,6 +566,7 @@ impl MotionModel {
             features,
             trajectories: trajectories.len(),
             training_pairs: set.pairs.len(),
+            search_stride: stride,
             sample_interval_s: set.sample_interval,
             threads: rayon::current_num_threads(),
             states: reports,
@@ -548,8 +581,14 @@ impl MotionModel {
         let raw = self.features.inputs(state, drive);
         let x = self.input_scaler.scale_row(&raw);
         let targets: [f64; 6] = std::array::from_fn(|j| {
-            self.target_scaler
-                .unscale(j, self.states[j].svr.predict(&x))
+            let prior = self
+                .linear
+                .as_ref()
+                .map_or(0.0, |l| pipeline::linear_eval(&l[j], &raw));
+            prior
+                + self
+                    .target_scaler
+                    .unscale(j, self.states[j].svr.predict(&x))
         });
         self.features.next_state(state, targets)
     }
@@ -627,6 +666,11 @@ impl MotionModel {
     /// Internal consistency of a decoded model.
     pub(crate) fn check(&self) -> Result<(), String> {
         let d = self.features.input_len();
+        if let Some(l) = &self.linear
+            && (l.len() != 6 || l.iter().any(|w| w.len() != d + 1 || w.iter().any(|v| !v.is_finite())))
+        {
+            return Err("the linear prior does not match the feature set".into());
+        }
         if self.states.len() != 6 {
             return Err(format!("{} state models, expected 6", self.states.len()));
         }

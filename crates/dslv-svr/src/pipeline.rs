@@ -312,6 +312,9 @@ pub(crate) struct TrainingSet {
     pub sample_interval: f64,
     /// For the `commands` feature set: the mode of the runs' commands.
     pub command_mode: Option<dslv_types::CommandMode>,
+    /// The linear prior per target (coefficients on the raw inputs, then the intercept),
+    /// already subtracted from the targets; `None` without one.
+    pub linear: Option<Vec<Vec<f64>>>,
 }
 
 /// Builds the scaled training set of `trajectories`: the first `train_fraction` of each
@@ -321,6 +324,7 @@ pub(crate) fn training_set(
     features: FeatureSet,
     scaling: Scaling,
     train_fraction: f64,
+    linear_prior: bool,
 ) -> Result<TrainingSet, SvrError> {
     let sample_interval = check_trajectories(trajectories)?;
     let command_mode = check_inputs(features, trajectories)?;
@@ -332,6 +336,24 @@ pub(crate) fn training_set(
         if scaling == Scaling::WholeSeries {
             all_pairs.extend(block_pairs(features, ti, tr, 0, k));
             all_pairs.extend(block_pairs(features, ti, tr, k, tr.samples.len()));
+        }
+    }
+    // The linear prior: fitted on the training block, subtracted from every target, so the
+    // SVRs (and their scaling) see only what it leaves.
+    let linear = linear_prior.then(|| {
+        let inputs: Vec<&[f64]> = pairs.iter().map(|p| p.input.as_slice()).collect();
+        (0..6)
+            .map(|j| {
+                let y: Vec<f64> = pairs.iter().map(|p| p.target[j]).collect();
+                linear_fit(&inputs, &y)
+            })
+            .collect::<Vec<_>>()
+    });
+    if let Some(lin) = &linear {
+        for p in pairs.iter_mut().chain(all_pairs.iter_mut()) {
+            for (j, w) in lin.iter().enumerate() {
+                p.target[j] -= linear_eval(w, &p.input);
+            }
         }
     }
     let fit_on = if scaling == Scaling::WholeSeries {
@@ -374,7 +396,58 @@ pub(crate) fn training_set(
         y,
         sample_interval,
         command_mode,
+        linear,
     })
+}
+
+/// An affine least-squares fit of `y` on the rows `x`: one coefficient per column, then
+/// the intercept. Columns are standardised and a tiny ridge keeps the normal equations
+/// solvable, so a constant or collinear column gets a coefficient near 0 rather than an
+/// error (the intercept and the other columns take its part).
+pub(crate) fn linear_fit(x: &[&[f64]], y: &[f64]) -> Vec<f64> {
+    let d = x.first().map_or(0, |r| r.len());
+    let n = x.len().max(1) as f64;
+    let mean: Vec<f64> = (0..d)
+        .map(|j| x.iter().map(|r| r[j]).sum::<f64>() / n)
+        .collect();
+    let sd: Vec<f64> = (0..d)
+        .map(|j| {
+            let v = x.iter().map(|r| (r[j] - mean[j]).powi(2)).sum::<f64>() / n;
+            if v.sqrt() > 1e-12 { v.sqrt() } else { 0.0 }
+        })
+        .collect();
+    let ym = y.iter().sum::<f64>() / n;
+    let mut a = nalgebra::DMatrix::<f64>::zeros(d, d);
+    let mut b = nalgebra::DVector::<f64>::zeros(d);
+    for (r, t) in x.iter().zip(y) {
+        let z: Vec<f64> = (0..d)
+            .map(|j| if sd[j] > 0.0 { (r[j] - mean[j]) / sd[j] } else { 0.0 })
+            .collect();
+        for i in 0..d {
+            b[i] += z[i] * (t - ym);
+            for k in 0..d {
+                a[(i, k)] += z[i] * z[k];
+            }
+        }
+    }
+    for i in 0..d {
+        a[(i, i)] += 1e-9 * n;
+    }
+    let w = a
+        .cholesky()
+        .map(|c| c.solve(&b))
+        .unwrap_or_else(|| nalgebra::DVector::zeros(d));
+    let mut out: Vec<f64> = (0..d)
+        .map(|j| if sd[j] > 0.0 { w[j] / sd[j] } else { 0.0 })
+        .collect();
+    let intercept = ym - out.iter().zip(&mean).map(|(c, m)| c * m).sum::<f64>();
+    out.push(intercept);
+    out
+}
+
+/// The value of an affine fit (coefficients then intercept) at `x`.
+pub(crate) fn linear_eval(w: &[f64], x: &[f64]) -> f64 {
+    x.iter().zip(w).map(|(a, b)| a * b).sum::<f64>() + w[x.len()]
 }
 
 /// Rows of the training set a fitness evaluation fits on and validates on.
@@ -522,6 +595,7 @@ pub(crate) mod tests {
             FeatureSet::Paper,
             Scaling::TrainBlock,
             1.0 - 1e-9,
+            false,
         )
         .unwrap();
         let trs = [&a, &b];
@@ -577,6 +651,7 @@ pub(crate) mod tests {
             FeatureSet::Paper,
             Scaling::TrainBlock,
             0.7,
+            false,
         )
         .unwrap();
         let train_max_x = a.samples[..k]
@@ -595,7 +670,7 @@ pub(crate) mod tests {
         for row in &set.x {
             assert!(row.iter().all(|v| (0.0..=1.0).contains(v)));
         }
-        let whole = training_set(&[a], FeatureSet::Paper, Scaling::WholeSeries, 0.7).unwrap();
+        let whole = training_set(&[a], FeatureSet::Paper, Scaling::WholeSeries, 0.7, false).unwrap();
         assert!(whole.input_scaler.max()[0] > train_max_x);
     }
 
@@ -646,6 +721,7 @@ pub(crate) mod tests {
             FeatureSet::Paper,
             Scaling::TrainBlockQuartiles,
             0.7,
+            false,
         )
         .unwrap();
         let train_x: Vec<f64> = a.samples[..k - 1].iter().map(|s| s.state.x.0).collect();
@@ -660,7 +736,7 @@ pub(crate) mod tests {
     fn folds_validate_after_they_fit() {
         let a = skid_steer(61, 0.1, 50.0, 80.0, 0.0);
         let b = skid_steer(41, 0.1, 50.0, 80.0, 0.0);
-        let set = training_set(&[a, b], FeatureSet::Forces, Scaling::TrainBlock, 0.99).unwrap();
+        let set = training_set(&[a, b], FeatureSet::Forces, Scaling::TrainBlock, 0.99, false).unwrap();
         for folds in [
             holdout_fold(&set.pairs, 0.25),
             forward_chaining_folds(&set.pairs, 3),
