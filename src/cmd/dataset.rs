@@ -5,7 +5,7 @@ use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
 use anyhow::{Context, Result, bail};
-use dslv_types::{PoseSource, Source, Trajectory};
+use dslv_types::{CommandMode, PoseSource, Source, Trajectory};
 
 use crate::cli;
 use crate::cli::files::{self, FilePlan};
@@ -16,8 +16,9 @@ pub enum Command {
     /// Print rows, duration, sampling interval, gaps and the value range of every column.
     ///
     /// Times are in seconds; each column is shown with its unit-suffixed CSV name
-    /// (t_s, x_m, y_m, theta_rad, vx_mps, vy_mps, omega_radps, f_left_n, f_right_n and the
-    /// optional track columns).
+    /// (t_s, x_m, y_m, theta_rad, vx_mps, vy_mps, omega_radps, f_left_n, f_right_n, the
+    /// optional track columns and the command columns: cmd_left_n/cmd_right_n or
+    /// cmd_left_mps/cmd_right_mps). Says whether the samples record their commands.
     Info(InfoArgs),
     /// Convert between MessagePack and CSV, the formats chosen by the extensions
     /// (.msgpack, .csv); every value is kept exactly. The output is written atomically.
@@ -90,6 +91,34 @@ fn source_words(s: Source) -> &'static str {
     }
 }
 
+/// Whether and how the samples record what the tracks were commanded.
+fn command_words(traj: &Trajectory) -> String {
+    let count = |mode: CommandMode| {
+        traj.samples
+            .iter()
+            .filter(|s| s.command.is_some_and(|c| c.mode() == mode))
+            .count()
+    };
+    let (forces, speeds) = (count(CommandMode::Torque), count(CommandMode::Velocity));
+    let n = traj.len();
+    let what = |mode: CommandMode| match mode {
+        CommandMode::Torque => "track forces in N (cmd_left_n, cmd_right_n)",
+        CommandMode::Velocity => "belt speeds in m/s (cmd_left_mps, cmd_right_mps)",
+    };
+    match (forces, speeds) {
+        (0, 0) if traj.meta.format_version < 3 => format!(
+            "none (format version {} files do not record them)",
+            traj.meta.format_version
+        ),
+        (0, 0) => "none recorded".to_string(),
+        (f, 0) if f == n => format!("every sample: {}", what(CommandMode::Torque)),
+        (0, v) if v == n => format!("every sample: {}", what(CommandMode::Velocity)),
+        (f, 0) => format!("{f} of {n} samples: {}", what(CommandMode::Torque)),
+        (0, v) => format!("{v} of {n} samples: {}", what(CommandMode::Velocity)),
+        (f, v) => format!("mixed: {f} samples of track forces, {v} of belt speeds, of {n}"),
+    }
+}
+
 /// The report printed by `dslv dataset info`.
 pub fn describe(path: &Path, traj: &Trajectory, gap_tolerance: f64) -> String {
     let m = &traj.meta;
@@ -129,6 +158,7 @@ pub fn describe(path: &Path, traj: &Trajectory, gap_tolerance: f64) -> String {
     if let Some(med) = traj.median_interval() {
         let _ = writeln!(o, "median interval:   {} s", cli::fmt_seconds(med.0));
     }
+    let _ = writeln!(o, "commands:          {}", command_words(traj));
     match traj.validate() {
         Ok(()) => {
             let _ = writeln!(

@@ -34,8 +34,8 @@ pub struct Args {
     /// prototype.
     #[arg(long)]
     pub config: Option<PathBuf>,
-    /// A drive scenario: constant, variable, prototype, or a scenario .toml file (as for
-    /// `dslv simulate`).
+    /// A drive scenario: constant, variable, prototype, excitation, or a scenario .toml
+    /// file (as for `dslv simulate`).
     #[arg(long, conflicts_with_all = ["left", "right"], required_unless_present_any = ["left", "right"])]
     pub scenario: Option<String>,
     /// Left track drive as a RecurDyn expression, e.g. `STEP(Time,0,0,0.01,50)`, read by
@@ -54,9 +54,17 @@ pub struct Args {
     #[arg(long, default_value = "speed", value_parser = unit_parser(), conflicts_with = "scenario")]
     pub unit: DriveReading,
     /// Seconds to drive once the drives are enabled (default: the scenario's duration;
-    /// with --left/--right: until Ctrl-C).
+    /// with --left/--right: until Ctrl-C). A generated scenario's program is drawn for
+    /// this length, as `dslv simulate --duration` draws it.
     #[arg(long)]
     pub duration: Option<f64>,
+    /// With --scenario: the run's seed, as for `dslv simulate --seed`: a generated
+    /// scenario (excitation, [generator] files) draws its program anew with it, so
+    /// `drive --scenario excitation --seed N --duration S` drives the program that
+    /// `simulate` with the same N and S simulates; it also seeds the emulated vehicle's
+    /// soil field with --bus loopback. Recorded as the trajectory's seed.
+    #[arg(long, requires = "scenario")]
+    pub seed: Option<u64>,
     /// The recording (dslv trajectory MessagePack), written sample by sample.
     #[arg(long)]
     pub record: PathBuf,
@@ -186,7 +194,17 @@ pub fn run(args: Args) -> Result<ExitCode> {
             "--fault injects into the in-process emulated vehicle: it needs --bus loopback (on a real bus use `dslv emulate --fault`)"
         );
     }
-    let scenario = args.scenario.as_deref().map(load_scenario).transpose()?;
+    let mut scenario = args.scenario.as_deref().map(load_scenario).transpose()?;
+    if let Some(s) = scenario.take() {
+        let mut s = match args.seed {
+            Some(seed) => s.with_seed(seed).context("--seed")?,
+            None => s,
+        };
+        if let Some(d) = args.duration.filter(|d| d.is_finite() && *d > 0.0) {
+            s = s.with_duration(Seconds(d)).context("--duration")?;
+        }
+        scenario = Some(s);
+    }
     let mut cfg = vehicle::gateway_config(args.config.as_ref(), scenario.as_ref())?;
     let (profile, name, default_duration, reading): (Box<dyn DriveProfile>, _, _, String) =
         match &scenario {
@@ -250,6 +268,7 @@ pub fn run(args: Args) -> Result<ExitCode> {
         record: args.record.clone(),
         log: args.log.clone(),
         scenario: name,
+        seed: scenario.as_ref().map(|s| s.config.seed),
         duration,
     };
     let bar = match duration {

@@ -5,7 +5,7 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
-use dslv_sim::{SimConfig, SimError, simulate_each, trajectory_meta};
+use dslv_sim::{Scenario, SimConfig, SimError, simulate_each, trajectory_meta};
 use dslv_types::{DriveExpr, Sample, Seconds, Trajectory, TrajectoryWriter};
 use indicatif::{ProgressBar, ProgressStyle};
 
@@ -18,16 +18,20 @@ const DEFAULT_DURATION_S: f64 = 60.0;
 /// The long help of `dslv simulate`.
 pub const LONG_ABOUT: &str = "Simulate the deep-sea tracked vehicle (rapier2d track shoes on \
 Bekker / Janosi-Hanamoto soil, quadratic drag, constant current) and write the trajectory.\n\n\
-Either --scenario NAME (constant, variable, prototype, or a scenario .toml file) or \
---left EXPR --right EXPR (RecurDyn drive expressions; the left track is the inner one of \
-the seed's turns). Drive values are read by the config's [drive] unit (default: sprocket \
+Either --scenario NAME (constant, variable, prototype, excitation, or a scenario .toml \
+file) or --left EXPR --right EXPR (RecurDyn drive expressions; the left track is the inner \
+one of the seed's turns). A generated scenario (excitation, or a file with a [generator] \
+table) draws its program from its seed for its duration: --seed N and --duration S draw \
+it anew (the same N and S give the same program bit for bit). Drive values are read by the config's [drive] unit (default: sprocket \
 speed in deg/s, held by the speed servo; track force in N with \
 --config configs/vehicle/force_drive.toml). --config FILE overrides the scenario's \
 configuration key by key; --dt-ms, --duration and --seed override the file.\n\n\
+Each sample records the command it ran on (belt speeds in m/s, or forces in N).\n\n\
 The trajectory is recorded into NAME.partial.msgpack beside -o and renamed to -o when the \
 run succeeds; a run that fails keeps the partial file and leaves an older -o untouched. A \
 profile that is not finite anywhere in the run is refused before the run starts.\n\n\
-Example: dslv simulate --scenario constant -o constant.msgpack --csv constant.csv";
+Examples:\n  dslv simulate --scenario constant -o constant.msgpack --csv constant.csv\n  \
+dslv simulate --scenario excitation --seed 2 --duration 600 -o excitation-2.msgpack";
 
 /// The largest output `simulate` writes without `--force` \[bytes\].
 const MAX_OUTPUT_BYTES: f64 = 2e9;
@@ -42,7 +46,7 @@ const CSV_BYTES_PER_SAMPLE: f64 = 330.0;
     allow_negative_numbers = true
 )]
 pub struct Args {
-    /// Named scenario (constant, variable, prototype) or a scenario TOML file.
+    /// Named scenario (constant, variable, prototype, excitation) or a scenario TOML file.
     #[arg(long, conflicts_with_all = ["left", "right"])]
     pub scenario: Option<String>,
     /// Left (inner) track drive expression, e.g. 'STEP(Time,0,0,0.01,50)'. Its values are
@@ -53,7 +57,8 @@ pub struct Args {
     /// Right (outer) track drive expression, read like --left.
     #[arg(long, requires = "left", allow_hyphen_values = true)]
     pub right: Option<String>,
-    /// Run length [s] (default: the scenario's, or 60 s for --left/--right).
+    /// Run length [s] (default: the scenario's, or 60 s for --left/--right). A generated
+    /// scenario's program is drawn for this length.
     #[arg(long, allow_negative_numbers = true)]
     pub duration: Option<f64>,
     /// Integration step [ms] (default 5).
@@ -63,8 +68,9 @@ pub struct Args {
     /// [drive], [integration]; see configs/).
     #[arg(long)]
     pub config: Option<PathBuf>,
-    /// Seed of the soil strength variation field (only matters when
-    /// soil.strength_variation > 0).
+    /// The run's seed: a generated scenario's program is drawn anew with it (excitation,
+    /// [generator] files), and it seeds the soil strength variation field (which matters
+    /// only when soil.strength_variation > 0). Recorded as the trajectory's seed.
     #[arg(long)]
     pub seed: Option<u64>,
     /// Output trajectory (.msgpack), recorded sample by sample.
@@ -138,45 +144,58 @@ pub fn run(args: Args) -> Result<()> {
         "the trajectory as CSV",
     )
     .check()?;
-    let (name, left, right, mut duration, mut config) = match &args.scenario {
-        Some(s) => {
-            let sc = load_scenario(s)?;
-            (sc.name, sc.left, sc.right, sc.duration.0, sc.config)
-        }
+    let mut scenario = match &args.scenario {
+        Some(s) => load_scenario(s)?,
         None => {
             let (Some(l), Some(r)) = (&args.left, &args.right) else {
                 bail!("give --scenario NAME, or both --left EXPR and --right EXPR");
             };
-            let left: DriveExpr = parse_expr(l).context("--left")?;
-            let right: DriveExpr = parse_expr(r).context("--right")?;
-            (
-                "custom".to_string(),
-                left,
-                right,
-                DEFAULT_DURATION_S,
-                SimConfig::default(),
-            )
+            Scenario {
+                name: "custom".to_string(),
+                left: parse_expr(l).context("--left")?,
+                right: parse_expr(r).context("--right")?,
+                duration: Seconds(DEFAULT_DURATION_S),
+                config: SimConfig::default(),
+                generator: None,
+            }
         }
     };
     if let Some(path) = &args.config {
-        config = config
+        scenario.config = scenario
+            .config
             .merged_with_file(path)
             .with_context(|| format!("loading config {}", path.display()))?;
     }
     if let Some(dt) = args.dt_ms {
-        check_dt_ms(dt, config.integration.sample_interval_s)?;
-        config.integration.dt_ms = dt;
+        check_dt_ms(dt, scenario.config.integration.sample_interval_s)?;
+        scenario.config.integration.dt_ms = dt;
     }
-    if let Some(seed) = args.seed {
-        config.seed = seed;
+    // A generated program keeps its generator's seed as the run's seed, whatever a
+    // --config file says; --seed replaces both.
+    let seed = args
+        .seed
+        .or(scenario.generator.as_ref().map(|g| g.seed()));
+    if let Some(seed) = seed {
+        scenario = scenario.with_seed(seed).context("--seed")?;
     }
     if let Some(d) = args.duration {
-        duration = d;
+        if !(d.is_finite() && d >= 0.0) {
+            bail!("--duration {d}: must be a finite number of seconds >= 0");
+        }
+        scenario = scenario
+            .with_duration(Seconds(d))
+            .context("--duration")?;
     }
+    let Scenario {
+        name,
+        left,
+        right,
+        duration,
+        config,
+        generator,
+    } = scenario;
+    let duration = duration.0;
     config.validate().context("checking the configuration")?;
-    if !(duration.is_finite() && duration >= 0.0) {
-        bail!("--duration {duration}: must be a finite number of seconds >= 0");
-    }
     let samples_expected = duration / config.integration.sample_interval_s + 1.0;
     let bytes = samples_expected
         * (MSGPACK_BYTES_PER_SAMPLE + args.csv.as_ref().map_or(0.0, |_| CSV_BYTES_PER_SAMPLE));
@@ -249,6 +268,9 @@ pub fn run(args: Args) -> Result<()> {
 
     let s = summarise(&samples);
     println!("scenario        {name}");
+    if let Some(g) = &generator {
+        println!("generator       {} seed {}", g.kind(), g.seed());
+    }
     println!(
         "simulated       {} s, dt {} ms, {recorded} samples",
         cli::fmt_seconds(duration),

@@ -402,3 +402,56 @@ fn bad_bus_and_fault_arguments_are_clear_errors() {
     let r = fails(&["emulate", "--bus", "socketcan:dslvnone0", "--duration", "1"]);
     assert!(r.stderr.contains("dslvnone0"), "{}", r.stderr);
 }
+
+#[test]
+fn loopback_excitation_drives_the_program_simulate_draws_for_the_seed() {
+    let (r, rec, _dir) = loopback_drive(&[
+        "--scenario",
+        "excitation",
+        "--seed",
+        "2",
+        "--duration",
+        "2",
+    ]);
+    assert_run(&r, 0, &["drive: stop-reason=completed"]);
+    let t = Trajectory::read(&rec).expect("the recording reads back");
+    assert_eq!(t.meta.scenario, "excitation");
+    assert_eq!(t.meta.seed, Some(2));
+    assert!(t.len() >= 150, "{} samples", t.len());
+    // Every sample records the belt speeds sent at its SYNC: the program of seed 2 drawn
+    // for 2 s (inside the gateway's limit, so unclamped), as `simulate --seed 2
+    // --duration 2` runs it.
+    let s = Scenario::named("excitation")
+        .and_then(|s| s.with_seed(2))
+        .and_then(|s| s.with_duration(dslv_types::Seconds(2.0)))
+        .expect("excitation");
+    let program = s.config.program(s.left.clone(), s.right.clone());
+    for x in &t.samples {
+        assert_eq!(x.command, Some(program.command(x.t)), "t {}", x.t.0);
+    }
+    assert!(
+        t.samples
+            .iter()
+            .any(|x| x.command.is_some_and(|c| c.values() != [0.0, 0.0])),
+        "the program moves the tracks"
+    );
+}
+
+#[test]
+fn the_excitation_program_stays_inside_the_gateway_belt_speed_limit() {
+    let limit = dslv_can::GatewayConfig::default().drive.max_belt_speed_mps;
+    for seed in 1..=5 {
+        let s = Scenario::named("excitation")
+            .and_then(|s| s.with_seed(seed))
+            .expect("excitation");
+        let program = s.config.program(s.left.clone(), s.right.clone());
+        for k in 0..=6000 {
+            let v = program.command(dslv_types::Seconds(k as f64 * 0.1)).values();
+            assert!(
+                v.iter().all(|x| x.abs() < limit),
+                "seed {seed} at {} s: {v:?} beyond ±{limit} m/s",
+                k as f64 * 0.1
+            );
+        }
+    }
+}

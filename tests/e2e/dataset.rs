@@ -188,7 +188,7 @@ fn wrong_version_msgpack_is_an_error() {
     std::fs::write(&f, bytes).unwrap();
     let r = fails(&["dataset", "info", s(&f)]);
     assert!(r.stderr.contains("format version 7"), "{}", r.stderr);
-    assert!(r.stderr.contains("expected version 2"), "{}", r.stderr);
+    assert!(r.stderr.contains("expected version 3"), "{}", r.stderr);
 }
 
 #[test]
@@ -281,4 +281,38 @@ fn convert_into_a_missing_folder_is_an_error() {
 fn bad_gap_tolerance_is_an_error() {
     let r = fails(&["dataset", "info", "--gap-tolerance", "-1", TURN_CSV]);
     assert!(r.stderr.contains("--gap-tolerance"), "{}", r.stderr);
+}
+
+#[test]
+fn info_says_whether_the_samples_record_their_commands() {
+    let r = ok(&["dataset", "info", "datasets/constant.msgpack"]);
+    assert!(
+        line_with(&r.stdout, "commands:").contains("format version 1 files do not record them"),
+        "{}",
+        r.stdout
+    );
+    let dir = tempdir();
+    ok_in(
+        dir.path(),
+        &[
+            "simulate",
+            "--scenario",
+            "variable",
+            "--duration",
+            "1",
+            "-o",
+            "v.msgpack",
+        ],
+    );
+    let r = ok_in(dir.path(), &["dataset", "info", "v.msgpack"]);
+    let o = &r.stdout;
+    assert!(
+        line_with(o, "commands:").contains("every sample: belt speeds in m/s"),
+        "{o}"
+    );
+    let cells: Vec<&str> = line_with(o, "  cmd_right_mps").split_whitespace().collect();
+    assert_eq!(cells.len(), 4, "{o}");
+    assert_eq!(cells[3], "11", "{o}");
+    let r = ok(&["dataset", "info", TURN_CSV]);
+    assert!(line_with(&r.stdout, "commands:").contains("none"), "{}", r.stdout);
 }

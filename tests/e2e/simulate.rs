@@ -261,3 +261,178 @@ fn datasets_match_their_readme_table_and_reproduce() {
         }
     }
 }
+
+/// The commands of a trajectory, as SI left/right values.
+fn commands(t: &Trajectory) -> Vec<[f64; 2]> {
+    t.samples
+        .iter()
+        .map(|x| x.command.expect("every sample records its command").values())
+        .collect()
+}
+
+#[test]
+fn excitation_is_drawn_by_seed_and_duration_and_records_its_commands() {
+    let dir = tempdir();
+    let run = |seed: &str, out: &str| {
+        let r = ok_in(
+            dir.path(),
+            &[
+                "simulate",
+                "--scenario",
+                "excitation",
+                "--seed",
+                seed,
+                "--duration",
+                "30",
+                "-o",
+                out,
+            ],
+        );
+        assert!(
+            r.stdout.contains(&format!("generator       random-steps seed {seed}")),
+            "{}",
+            r.stdout
+        );
+        Trajectory::read(dir.path().join(out)).expect("read")
+    };
+    let a = run("2", "a.msgpack");
+    let b = run("2", "b.msgpack");
+    let c = run("3", "c.msgpack");
+    assert_eq!(a.len(), 301);
+    assert_eq!(a.meta.scenario, "excitation");
+    assert_eq!(a.meta.seed, Some(2));
+    assert_eq!(a.meta.format_version, 3);
+    assert_eq!(a.command_mode(), Some(dslv_types::CommandMode::Velocity));
+    assert_eq!(a.samples, b.samples, "the same seed gives the same run");
+    assert_ne!(commands(&a), commands(&c), "another seed another program");
+    // The commands are the library's program for that seed and duration, in m/s.
+    let s = dslv_sim::Scenario::named("excitation")
+        .and_then(|s| s.with_seed(2))
+        .and_then(|s| s.with_duration(dslv_types::Seconds(30.0)))
+        .expect("excitation");
+    let program = s.config.program(s.left.clone(), s.right.clone());
+    for x in &a.samples {
+        assert_eq!(x.command, Some(program.command(x.t)), "t {}", x.t.0);
+    }
+    // The belts follow the commands (speed servo).
+    let last = a.samples.last().expect("samples");
+    let tracks = last.tracks.expect("telemetry");
+    let cmd = last.command.expect("command").values();
+    assert!((tracks.left.belt_speed.0 - cmd[0]).abs() < 1e-3, "{last:?}");
+}
+
+#[test]
+fn commands_go_to_the_csv_and_back() {
+    let dir = tempdir();
+    ok_in(
+        dir.path(),
+        &[
+            "simulate",
+            "--left",
+            "50 + 30*SIN(0.5*TIME)",
+            "--right",
+            "80*COS(0)",
+            "--duration",
+            "2",
+            "-o",
+            "s.msgpack",
+            "--csv",
+            "s.csv",
+        ],
+    );
+    let csv = std::fs::read_to_string(dir.path().join("s.csv")).expect("csv");
+    let header = csv.lines().next().expect("header");
+    assert!(header.ends_with(",cmd_left_mps,cmd_right_mps"), "{header}");
+    let from_csv = Trajectory::read(dir.path().join("s.csv")).expect("csv");
+    let from_msgpack = Trajectory::read(dir.path().join("s.msgpack")).expect("msgpack");
+    assert_eq!(from_csv.samples, from_msgpack.samples);
+    let at_1s = (50.0 + 30.0 * (0.5 * 1.0f64).sin()).to_radians() * 0.15;
+    assert_eq!(commands(&from_csv)[10][0], at_1s);
+    // The force reading records forces in N, under their own columns.
+    let force = repo_path("configs/vehicle/force_drive.toml");
+    ok_in(
+        dir.path(),
+        &[
+            "simulate",
+            "--left",
+            "60",
+            "--right",
+            "70",
+            "--duration",
+            "1",
+            "--config",
+            s(&force),
+            "-o",
+            "f.msgpack",
+            "--csv",
+            "f.csv",
+        ],
+    );
+    let csv = std::fs::read_to_string(dir.path().join("f.csv")).expect("csv");
+    assert!(
+        csv.lines().next().expect("header").ends_with(",cmd_left_n,cmd_right_n"),
+        "{csv}"
+    );
+    assert_eq!(
+        commands(&Trajectory::read(dir.path().join("f.csv")).expect("csv"))[5],
+        [60.0, 70.0]
+    );
+}
+
+#[test]
+fn generated_scenario_files_run_and_bad_generators_are_named() {
+    let dir = tempdir();
+    let multisine = repo_path("configs/scenarios/multisine.toml");
+    ok_in(
+        dir.path(),
+        &[
+            "simulate",
+            "--scenario",
+            s(&multisine),
+            "--duration",
+            "3",
+            "-o",
+            "m.msgpack",
+        ],
+    );
+    let t = Trajectory::read(dir.path().join("m.msgpack")).expect("read");
+    assert_eq!(t.meta.scenario, "multisine");
+    assert_eq!(t.meta.seed, Some(1));
+    let bad = dir.path().join("bad.toml");
+    std::fs::write(
+        &bad,
+        "name = \"bad\"\nbase = \"full_scale\"\nduration_s = 60.0\n\n[generator]\n\
+         kind = \"random-steps\"\nramp_s = [2.0, 0.5]\n",
+    )
+    .expect("write");
+    let r = fails(&[
+        "simulate",
+        "--scenario",
+        s(&bad),
+        "-o",
+        s(&dir.path().join("x.msgpack")),
+    ]);
+    assert!(
+        r.stderr.contains("generator.ramp_s = [2, 0.5]") && r.stderr.contains("line 7"),
+        "{}",
+        r.stderr
+    );
+    let r = fails(&[
+        "simulate",
+        "--left",
+        "30*SIN(0.5*TIME",
+        "--right",
+        "1",
+        "-o",
+        s(&dir.path().join("x.msgpack")),
+    ]);
+    assert!(r.stderr.contains("^ here"), "{}", r.stderr);
+    let r = fails(&[
+        "simulate",
+        "--scenario",
+        "spiral",
+        "-o",
+        s(&dir.path().join("x.msgpack")),
+    ]);
+    assert!(r.stderr.contains("excitation"), "{}", r.stderr);
+}

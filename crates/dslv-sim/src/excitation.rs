@@ -190,6 +190,14 @@ fn check_fraction(field: &'static str, v: f64) -> Result<(), SimError> {
 }
 
 impl Generator {
+    /// The kind as in scenario files: `random-steps` or `multisine`.
+    pub fn kind(&self) -> &'static str {
+        match self {
+            Self::RandomSteps(_) => "random-steps",
+            Self::Multisine(_) => "multisine",
+        }
+    }
+
     /// The generator's seed.
     pub fn seed(&self) -> u64 {
         match self {

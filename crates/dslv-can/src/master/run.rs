@@ -74,6 +74,8 @@ pub struct DriveOptions {
     pub log: Option<PathBuf>,
     /// Scenario name stored in the recording.
     pub scenario: String,
+    /// Seed stored in the recording (a generated program's), if any.
+    pub seed: Option<u64>,
     /// How long to drive once enabled (`None` = until shutdown).
     pub duration: Option<Seconds>,
 }
@@ -146,6 +148,7 @@ pub async fn run_drive<B: CanBus>(
     );
     meta.sample_interval = Some(Seconds(cfg.cycle().as_secs_f64()));
     meta.config = Some(cfg.to_toml());
+    meta.seed = opts.seed;
     let rec_err = |e: dslv_types::TypesError| CanError::Record {
         path: opts.record.display().to_string(),
         reason: e.to_string(),
