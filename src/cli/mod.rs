@@ -137,7 +137,7 @@ pub fn clean_zero(v: f64) -> f64 {
     if v.abs() < 5e-13 { 0.0 } else { v }
 }
 
-/// A scenario by name (`constant`, `variable`, `prototype`) or from a scenario `.toml`
+/// A scenario by name (`constant`, `variable`, `prototype`, `excitation`) or from a scenario `.toml`
 /// file: the one rule of `simulate` and `drive`.
 pub fn load_scenario(name_or_file: &str) -> Result<dslv_sim::Scenario> {
     if name_or_file.ends_with(".toml") {
