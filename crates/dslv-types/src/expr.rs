@@ -76,6 +76,9 @@ enum Node {
     Neg(Box<Node>),
     Bin(char, Box<Node>, Box<Node>),
     Call(Func, Box<[Node; 5]>),
+    /// A call `STEP(TIME, x0, h0, x1, h1)` with number arguments, the form generated
+    /// programs are made of: evaluated without walking five argument nodes (same value).
+    TimeStep(Func, [f64; 4]),
     Trig(Trig, Box<Node>),
 }
 
@@ -101,6 +104,10 @@ impl Node {
                     Func::Step5 => step5(v[0], v[1], v[2], v[3], v[4]),
                 }
             }
+            Node::TimeStep(f, [x0, h0, x1, h1]) => match f {
+                Func::Step => step(t, *x0, *h0, *x1, *h1),
+                Func::Step5 => step5(t, *x0, *h0, *x1, *h1),
+            },
             Node::Trig(f, a) => {
                 let x = a.eval(t);
                 match f {
@@ -319,7 +326,11 @@ impl Parser {
         match self.peek() {
             Tok::Sym('-') => {
                 self.bump();
-                Ok(Node::Neg(Box::new(self.unary(depth + 1)?)))
+                // A negative number is a number (so `STEP(TIME,..,-30)` stays a TimeStep).
+                Ok(match self.unary(depth + 1)? {
+                    Node::Num(v) => Node::Num(-v),
+                    other => Node::Neg(Box::new(other)),
+                })
             }
             Tok::Sym('+') => {
                 self.bump();
@@ -371,7 +382,12 @@ impl Parser {
                 }
                 self.expect_sym(')', "')' after the 5th argument")?;
                 let args: [Node; 5] = args.try_into().map_err(|_| self.error("5 arguments"))?;
-                Ok(Node::Call(func, Box::new(args)))
+                Ok(match &args {
+                    [Node::Time, Node::Num(x0), Node::Num(h0), Node::Num(x1), Node::Num(h1)] => {
+                        Node::TimeStep(func, [*x0, *h0, *x1, *h1])
+                    }
+                    _ => Node::Call(func, Box::new(args)),
+                })
             }
             _ => Err(self.error(OPERAND)),
         }
@@ -448,6 +464,18 @@ mod tests {
         assert!(e.expected.contains("')'"));
         let e = DriveExpr::parse("1 2").expect_err("two numbers");
         assert_eq!(e.column, 3);
+    }
+
+    #[test]
+    fn a_step_of_time_with_number_arguments_evaluates_like_the_general_call() {
+        let fast = DriveExpr::parse("STEP(TIME,1,2,3,4) + STEP5(Time,0,0,2,-1)").expect("parse");
+        let general = DriveExpr::parse("STEP(TIME+0,1,2,3,4) + STEP5(Time,0,0,2,-(1))").expect("parse");
+        assert!(matches!(&fast.root, Node::Bin(_, a, _) if matches!(**a, Node::TimeStep(..))));
+        assert!(matches!(&general.root, Node::Bin(_, a, _) if matches!(**a, Node::Call(..))));
+        for k in 0..=40 {
+            let t = k as f64 * 0.1;
+            assert_eq!(fast.eval(t).to_bits(), general.eval(t).to_bits(), "t = {t}");
+        }
     }
 
     #[test]
