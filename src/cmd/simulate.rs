@@ -5,7 +5,7 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
-use dslv_sim::{Scenario, SimConfig, SimError, simulate_each, trajectory_meta};
+use dslv_sim::{Scenario, SimConfig, SimError, simulate_each};
 use dslv_types::{DriveExpr, Sample, Seconds, Trajectory, TrajectoryWriter};
 use indicatif::{ProgressBar, ProgressStyle};
 
@@ -172,9 +172,7 @@ pub fn run(args: Args) -> Result<()> {
     }
     // A generated program keeps its generator's seed as the run's seed, whatever a
     // --config file says; --seed replaces both.
-    let seed = args
-        .seed
-        .or(scenario.generator.as_ref().map(|g| g.seed()));
+    let seed = args.seed.or(scenario.generator.as_ref().map(|g| g.seed()));
     if let Some(seed) = seed {
         scenario = scenario.with_seed(seed).context("--seed")?;
     }
@@ -182,10 +180,9 @@ pub fn run(args: Args) -> Result<()> {
         if !(d.is_finite() && d >= 0.0) {
             bail!("--duration {d}: must be a finite number of seconds >= 0");
         }
-        scenario = scenario
-            .with_duration(Seconds(d))
-            .context("--duration")?;
+        scenario = scenario.with_duration(Seconds(d)).context("--duration")?;
     }
+    let meta = scenario.trajectory_meta();
     let Scenario {
         name,
         left,
@@ -208,7 +205,6 @@ pub fn run(args: Args) -> Result<()> {
     }
     check_finite(&config, &name, &left, &right, duration)?;
 
-    let meta = trajectory_meta(&config, &name);
     let mut writer = TrajectoryWriter::create(&args.output, &meta)
         .with_context(|| format!("creating {}", args.output.display()))?;
     let bar = ProgressBar::new(1000);

@@ -405,14 +405,8 @@ fn bad_bus_and_fault_arguments_are_clear_errors() {
 
 #[test]
 fn loopback_excitation_drives_the_program_simulate_draws_for_the_seed() {
-    let (r, rec, _dir) = loopback_drive(&[
-        "--scenario",
-        "excitation",
-        "--seed",
-        "2",
-        "--duration",
-        "2",
-    ]);
+    let (r, rec, _dir) =
+        loopback_drive(&["--scenario", "excitation", "--seed", "2", "--duration", "2"]);
     assert_run(&r, 0, &["drive: stop-reason=completed"]);
     let t = Trajectory::read(&rec).expect("the recording reads back");
     assert_eq!(t.meta.scenario, "excitation");
@@ -446,7 +440,9 @@ fn the_excitation_program_stays_inside_the_gateway_belt_speed_limit() {
             .expect("excitation");
         let program = s.config.program(s.left.clone(), s.right.clone());
         for k in 0..=6000 {
-            let v = program.command(dslv_types::Seconds(k as f64 * 0.1)).values();
+            let v = program
+                .command(dslv_types::Seconds(k as f64 * 0.1))
+                .values();
             assert!(
                 v.iter().all(|x| x.abs() < limit),
                 "seed {seed} at {} s: {v:?} beyond ±{limit} m/s",

@@ -314,5 +314,9 @@ fn info_says_whether_the_samples_record_their_commands() {
     assert_eq!(cells.len(), 4, "{o}");
     assert_eq!(cells[3], "11", "{o}");
     let r = ok(&["dataset", "info", TURN_CSV]);
-    assert!(line_with(&r.stdout, "commands:").contains("none"), "{}", r.stdout);
+    assert!(
+        line_with(&r.stdout, "commands:").contains("none"),
+        "{}",
+        r.stdout
+    );
 }

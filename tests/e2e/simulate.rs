@@ -266,7 +266,11 @@ fn datasets_match_their_readme_table_and_reproduce() {
 fn commands(t: &Trajectory) -> Vec<[f64; 2]> {
     t.samples
         .iter()
-        .map(|x| x.command.expect("every sample records its command").values())
+        .map(|x| {
+            x.command
+                .expect("every sample records its command")
+                .values()
+        })
         .collect()
 }
 
@@ -289,7 +293,8 @@ fn excitation_is_drawn_by_seed_and_duration_and_records_its_commands() {
             ],
         );
         assert!(
-            r.stdout.contains(&format!("generator       random-steps seed {seed}")),
+            r.stdout
+                .contains(&format!("generator       random-steps seed {seed}")),
             "{}",
             r.stdout
         );
@@ -302,6 +307,13 @@ fn excitation_is_drawn_by_seed_and_duration_and_records_its_commands() {
     assert_eq!(a.meta.scenario, "excitation");
     assert_eq!(a.meta.seed, Some(2));
     assert_eq!(a.meta.format_version, 3);
+    let config = a.meta.config.as_deref().expect("config recorded");
+    assert!(
+        config.contains("# drives generated for 30 s by:\n# [generator]\n")
+            && config.contains("# seed = 2\n")
+            && config.contains("# left = \"("),
+        "the program is recorded: {config}"
+    );
     assert_eq!(a.command_mode(), Some(dslv_types::CommandMode::Velocity));
     assert_eq!(a.samples, b.samples, "the same seed gives the same run");
     assert_ne!(commands(&a), commands(&c), "another seed another program");
@@ -370,7 +382,10 @@ fn commands_go_to_the_csv_and_back() {
     );
     let csv = std::fs::read_to_string(dir.path().join("f.csv")).expect("csv");
     assert!(
-        csv.lines().next().expect("header").ends_with(",cmd_left_n,cmd_right_n"),
+        csv.lines()
+            .next()
+            .expect("header")
+            .ends_with(",cmd_left_n,cmd_right_n"),
         "{csv}"
     );
     assert_eq!(

@@ -432,7 +432,10 @@ impl RandomSteps {
             let (fast, slow) = if manoeuvre == 4 {
                 (0.0, 0.0)
             } else {
-                (round_to(sign * faster, 2), round_to(sign * faster * ratio, 2))
+                (
+                    round_to(sign * faster, 2),
+                    round_to(sign * faster * ratio, 2),
+                )
             };
             let next = if uniform() < 0.5 {
                 [slow, fast]
@@ -555,7 +558,10 @@ mod tests {
         let (mut fwd, mut rev, mut pivot, mut stop, mut turn_l, mut turn_r) =
             (false, false, false, false, false, false);
         for &(t, l, r) in &pts {
-            assert!(l.abs() <= max + LEVEL_TOL && r.abs() <= max + LEVEL_TOL, "t {t}: {l} {r}");
+            assert!(
+                l.abs() <= max + LEVEL_TOL && r.abs() <= max + LEVEL_TOL,
+                "t {t}: {l} {r}"
+            );
             fwd |= l > 20.0 && (l - r).abs() < LEVEL_TOL;
             rev |= l < -20.0 && (l - r).abs() < LEVEL_TOL;
             pivot |= l.abs() > 10.0 && (l + r).abs() < LEVEL_TOL;
@@ -563,7 +569,10 @@ mod tests {
             turn_l |= r > l + 10.0 && l > 0.0;
             turn_r |= l > r + 10.0 && r > 0.0;
         }
-        assert!(fwd && rev && pivot && stop && turn_l && turn_r, "{fwd} {rev} {pivot} {stop} {turn_l} {turn_r}");
+        assert!(
+            fwd && rev && pivot && stop && turn_l && turn_r,
+            "{fwd} {rev} {pivot} {stop} {turn_l} {turn_r}"
+        );
         assert_eq!(pts[0].1, 0.0, "starts from rest");
     }
 
@@ -579,14 +588,22 @@ mod tests {
             .split("STEP(TIME,")
             .skip(1)
             .map(|s| {
-                let v: Vec<f64> = s.split(',').take(3).map(|x| x.parse().expect("number")).collect();
+                let v: Vec<f64> = s
+                    .split(',')
+                    .take(3)
+                    .map(|x| x.parse().expect("number"))
+                    .collect();
                 v[2] - v[0]
             })
             .collect();
         assert!(ramps.len() > 20, "{}", ramps.len());
         assert!(ramps.iter().any(|&r| r < 0.05), "a fast ramp");
         assert!(ramps.iter().any(|&r| r > 5.0), "a slow ramp");
-        assert!(ramps.iter().all(|&r| r > 0.0 && r <= g.slow_ramp_s[1] + 1e-9));
+        assert!(
+            ramps
+                .iter()
+                .all(|&r| r > 0.0 && r <= g.slow_ramp_s[1] + 1e-9)
+        );
     }
 
     #[test]
@@ -610,13 +627,18 @@ mod tests {
         let bound = m.mean_level.abs() + m.mean_amplitude + m.differential_amplitude / 2.0;
         let mut reverse = false;
         for &(t, l, r) in &pts {
-            assert!(l.abs() <= bound + 1e-6 && r.abs() <= bound + 1e-6, "t {t}: {l} {r}");
+            assert!(
+                l.abs() <= bound + 1e-6 && r.abs() <= bound + 1e-6,
+                "t {t}: {l} {r}"
+            );
             assert!((r - l).abs() <= m.differential_amplitude + 1e-6);
             reverse |= l < -10.0 && r < -10.0;
         }
         assert!(reverse, "the mean swings backwards too");
         assert_eq!((pts[0].1, pts[0].2), (0.0, 0.0));
-        let (l, _) = Generator::Multisine(m).generate(Seconds(1.0)).expect("generate");
+        let (l, _) = Generator::Multisine(m)
+            .generate(Seconds(1.0))
+            .expect("generate");
         assert_eq!(l.source().matches("SIN(").count(), 12);
     }
 
@@ -627,12 +649,26 @@ mod tests {
             f(&mut g);
             Generator::RandomSteps(g).validate().expect_err("invalid")
         };
-        let cases: [(fn(&mut RandomSteps), &str, &str); 7] = [
+        /// A change to the defaults, the field it makes invalid and its value as shown.
+        type Case = (fn(&mut RandomSteps), &'static str, &'static str);
+        let cases: [Case; 7] = [
             (|g| g.hold_s = [5.0, 2.0], "generator.hold_s", "[5, 2]"),
             (|g| g.hold_s = [0.0, 2.0], "generator.hold_s", "[0, 2]"),
-            (|g| g.ramp_s = [f64::NAN, 2.0], "generator.ramp_s", "[NaN, 2]"),
-            (|g| g.level_range = [-10.0, 100.0], "generator.level_range", "[-10, 100]"),
-            (|g| g.gentle_ratio = [0.5, 1.5], "generator.gentle_ratio", "[0.5, 1.5]"),
+            (
+                |g| g.ramp_s = [f64::NAN, 2.0],
+                "generator.ramp_s",
+                "[NaN, 2]",
+            ),
+            (
+                |g| g.level_range = [-10.0, 100.0],
+                "generator.level_range",
+                "[-10, 100]",
+            ),
+            (
+                |g| g.gentle_ratio = [0.5, 1.5],
+                "generator.gentle_ratio",
+                "[0.5, 1.5]",
+            ),
             (|g| g.weights.pivot = -1.0, "generator.weights.pivot", "-1"),
             (
                 |g| {
@@ -656,18 +692,31 @@ mod tests {
                 other => panic!("{other}"),
             }
         }
-        assert!(steps(|g| g.reverse_fraction = 2.0).to_string().contains("reverse_fraction"));
+        assert!(
+            steps(|g| g.reverse_fraction = 2.0)
+                .to_string()
+                .contains("reverse_fraction")
+        );
         let m = Generator::Multisine(Multisine {
             components: 0,
             ..Multisine::default()
         });
-        assert!(m.validate().expect_err("0").to_string().contains("generator.components = 0"));
+        assert!(
+            m.validate()
+                .expect_err("0")
+                .to_string()
+                .contains("generator.components = 0")
+        );
         let zero_low = RandomSteps {
             level_range: [0.0, 100.0],
             ..RandomSteps::default()
         };
-        Generator::RandomSteps(zero_low).validate().expect("0 is a valid lowest level");
-        let e = random_steps().generate(Seconds(-1.0)).expect_err("negative");
+        Generator::RandomSteps(zero_low)
+            .validate()
+            .expect("0 is a valid lowest level");
+        let e = random_steps()
+            .generate(Seconds(-1.0))
+            .expect_err("negative");
         assert!(matches!(e, SimError::InvalidDuration(_)), "{e}");
     }
 }

@@ -3,7 +3,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use dslv_types::{DriveExpr, Seconds};
+use dslv_types::{DriveExpr, Seconds, TrajectoryMeta};
 
 use crate::config::{SimConfig, locate_key};
 use crate::error::SimError;
@@ -153,9 +153,14 @@ impl Scenario {
     /// Errors: the generator's.
     pub fn with_seed(self, seed: u64) -> Result<Scenario, SimError> {
         match &self.generator {
-            Some(g) => Scenario::generated(&self.name, g.with_seed(seed), self.duration, self.config),
+            Some(g) => {
+                Scenario::generated(&self.name, g.with_seed(seed), self.duration, self.config)
+            }
             None => Ok(Scenario {
-                config: SimConfig { seed, ..self.config },
+                config: SimConfig {
+                    seed,
+                    ..self.config
+                },
                 ..self
             }),
         }
@@ -247,6 +252,36 @@ impl Scenario {
         }
     }
 
+    /// The metadata of this scenario's simulated trajectory: [`crate::trajectory_meta`]
+    /// named after the scenario, its config TOML headed by comment lines that record the
+    /// drive expressions and, for a generated program, the generator's table and the
+    /// duration it was drawn for (comments, so the text still reads as a `SimConfig`).
+    pub fn trajectory_meta(&self) -> TrajectoryMeta {
+        let mut meta = crate::run::trajectory_meta(&self.config, &self.name);
+        let mut head = String::new();
+        if let Some(g) = &self.generator {
+            #[derive(Serialize)]
+            struct Table<'a> {
+                generator: &'a Generator,
+            }
+            head.push_str(&format!(
+                "# drives generated for {} s by:\n",
+                self.duration.0
+            ));
+            let table = toml::to_string(&Table { generator: g }).unwrap_or_default();
+            for line in table.lines().filter(|l| !l.is_empty()) {
+                head.push_str(&format!("# {line}\n"));
+            }
+        }
+        head.push_str(&format!(
+            "# left = {:?}\n# right = {:?}\n",
+            self.left.source(),
+            self.right.source()
+        ));
+        meta.config = Some(head + meta.config.as_deref().unwrap_or_default());
+        meta
+    }
+
     /// Reads a scenario file (see [`Scenario::from_toml_str`]).
     pub fn load(path: &std::path::Path) -> Result<Scenario, SimError> {
         let text = std::fs::read_to_string(path).map_err(|source| SimError::Io {
@@ -269,7 +304,8 @@ mod tests {
         }
         let e = Scenario::named("spiral").expect_err("unknown");
         assert!(
-            e.to_string().contains("constant, variable, prototype, excitation"),
+            e.to_string()
+                .contains("constant, variable, prototype, excitation"),
             "{e}"
         );
     }
@@ -289,12 +325,47 @@ mod tests {
     }
 
     #[test]
+    fn trajectory_meta_records_the_program_and_still_reads_as_a_config() {
+        let s = Scenario::named("excitation")
+            .expect("excitation")
+            .with_seed(4)
+            .expect("seed");
+        let meta = s.trajectory_meta();
+        assert_eq!((meta.scenario.as_str(), meta.seed), ("excitation", Some(4)));
+        let text = meta.config.expect("config");
+        assert!(
+            text.starts_with("# drives generated for 600 s by:\n# [generator]\n"),
+            "{text}"
+        );
+        assert!(
+            text.contains("# kind = \"random-steps\"\n# seed = 4\n"),
+            "{text}"
+        );
+        assert!(
+            text.contains(&format!("# left = {:?}\n", s.left.source())),
+            "{text}"
+        );
+        assert_eq!(SimConfig::from_toml(&text).expect("a config"), s.config);
+        let c = Scenario::named("constant")
+            .expect("constant")
+            .trajectory_meta();
+        assert!(
+            c.config
+                .expect("config")
+                .starts_with("# left = \"STEP(Time,0,0,0.01,50)\"\n")
+        );
+    }
+
+    #[test]
     fn the_multisine_example_file_loads_and_generates_sines() {
         let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs/scenarios");
         let s = Scenario::load(&dir.join("multisine.toml")).expect("multisine.toml");
         assert!(matches!(s.generator, Some(Generator::Multisine(_))));
         assert!(s.left.source().contains("SIN("), "{}", s.left);
-        assert_eq!(s.config.seed, s.generator.as_ref().map_or(0, Generator::seed));
+        assert_eq!(
+            s.config.seed,
+            s.generator.as_ref().map_or(0, Generator::seed)
+        );
     }
 
     #[test]
@@ -302,7 +373,10 @@ mod tests {
         let one = Scenario::named("excitation").expect("excitation");
         assert_eq!(one.duration, Seconds(600.0));
         assert_eq!(one.config.seed, 1);
-        let again = Scenario::named("excitation").expect("excitation").with_seed(1).expect("seed");
+        let again = Scenario::named("excitation")
+            .expect("excitation")
+            .with_seed(1)
+            .expect("seed");
         assert_eq!(again, one, "the same seed gives the same program");
         let two = one.clone().with_seed(2).expect("seed 2");
         assert_ne!(two.left.source(), one.left.source());
@@ -316,7 +390,10 @@ mod tests {
             assert_eq!(short.left.eval(t), two.left.eval(t), "t = {t}");
         }
         // A written scenario takes the seed as the soil field's and keeps its drives.
-        let c = Scenario::named("constant").expect("constant").with_seed(9).expect("seed");
+        let c = Scenario::named("constant")
+            .expect("constant")
+            .with_seed(9)
+            .expect("seed");
         assert_eq!(c.config.seed, 9);
         assert_eq!(c.left.source(), "STEP(Time,0,0,0.01,50)");
         assert!(matches!(
@@ -330,7 +407,8 @@ mod tests {
         let head = "name = \"x\"\nbase = \"full_scale\"\nduration_s = 10.0\n";
         let e = Scenario::from_toml_str(head, "x.toml").expect_err("no drives");
         assert!(e.to_string().contains("[generator]"), "{e}");
-        let both = format!("left = \"1\"\nright = \"1\"\n{head}[generator]\nkind = \"multisine\"\n");
+        let both =
+            format!("left = \"1\"\nright = \"1\"\n{head}[generator]\nkind = \"multisine\"\n");
         let e = Scenario::from_toml_str(&both, "x.toml").expect_err("both");
         assert!(e.to_string().contains("not both"), "{e}");
         let unknown = format!("{head}[generator]\nkind = \"random-steps\"\nholds = 3\n");
@@ -349,14 +427,22 @@ mod tests {
         );
         let e = Scenario::from_toml_str(&weights, "x.toml").expect_err("negative weight");
         let msg = e.to_string();
-        assert!(msg.contains("generator.weights.stop = -2") && msg.contains("line 7"), "{msg}");
-        let seed = format!(
-            "{head}[generator]\nkind = \"random-steps\"\nseed = 3\n[config]\nseed = 4\n"
+        assert!(
+            msg.contains("generator.weights.stop = -2") && msg.contains("line 7"),
+            "{msg}"
         );
+        let seed =
+            format!("{head}[generator]\nkind = \"random-steps\"\nseed = 3\n[config]\nseed = 4\n");
         let e = Scenario::from_toml_str(&seed, "x.toml").expect_err("two seeds");
         assert!(e.to_string().contains("seed = 4"), "{e}");
         let same = seed.replace("seed = 4", "seed = 3");
-        assert_eq!(Scenario::from_toml_str(&same, "x.toml").expect("one seed").config.seed, 3);
+        assert_eq!(
+            Scenario::from_toml_str(&same, "x.toml")
+                .expect("one seed")
+                .config
+                .seed,
+            3
+        );
     }
 
     #[test]

@@ -475,7 +475,12 @@ pub(crate) fn decode_with_sidecar(
     }
     let names = layout.names();
     let columns = names.len();
-    let force_at = CSV_COLUMNS.len() + if layout.tracks { TRACK_COLUMNS.len() } else { 0 };
+    let force_at = CSV_COLUMNS.len()
+        + if layout.tracks {
+            TRACK_COLUMNS.len()
+        } else {
+            0
+        };
     let speed_at = force_at + if layout.forces { 2 } else { 0 };
     let mut samples = Vec::new();
     loop {
@@ -728,14 +733,28 @@ mod tests {
         );
         let e = decode(p(), both.as_bytes()).unwrap_err();
         assert!(
-            matches!(e, TypesError::BadCell { line: 3, column: 12, .. }),
+            matches!(
+                e,
+                TypesError::BadCell {
+                    line: 3,
+                    column: 12,
+                    ..
+                }
+            ),
             "{e}"
         );
         assert!(e.to_string().contains("one command"), "{e}");
         let half = format!("{CSV_HEADER},cmd_left_mps,cmd_right_mps\n0,0,0,0,0,0,0,0,0,,0.2\n");
         let e = decode(p(), half.as_bytes()).unwrap_err();
         assert!(
-            matches!(e, TypesError::BadCell { line: 2, column: 10, .. }),
+            matches!(
+                e,
+                TypesError::BadCell {
+                    line: 2,
+                    column: 10,
+                    ..
+                }
+            ),
             "{e}"
         );
         assert!(e.to_string().contains("cmd_left_mps"), "{e}");
@@ -764,9 +783,7 @@ mod tests {
             msg.contains("belt_speed_left_mps, cmd_left_n, cmd_left_mps or no further column"),
             "{msg}"
         );
-        let text = format!(
-            "{CSV_HEADER},cmd_left_mps,cmd_right_mps,cmd_left_n,cmd_right_n\n"
-        );
+        let text = format!("{CSV_HEADER},cmd_left_mps,cmd_right_mps,cmd_left_n,cmd_right_n\n");
         let e = decode(p(), text.as_bytes()).unwrap_err();
         assert!(
             matches!(e, TypesError::WrongColumns { column: 12, .. }),

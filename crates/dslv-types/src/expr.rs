@@ -383,9 +383,13 @@ impl Parser {
                 self.expect_sym(')', "')' after the 5th argument")?;
                 let args: [Node; 5] = args.try_into().map_err(|_| self.error("5 arguments"))?;
                 Ok(match &args {
-                    [Node::Time, Node::Num(x0), Node::Num(h0), Node::Num(x1), Node::Num(h1)] => {
-                        Node::TimeStep(func, [*x0, *h0, *x1, *h1])
-                    }
+                    [
+                        Node::Time,
+                        Node::Num(x0),
+                        Node::Num(h0),
+                        Node::Num(x1),
+                        Node::Num(h1),
+                    ] => Node::TimeStep(func, [*x0, *h0, *x1, *h1]),
                     _ => Node::Call(func, Box::new(args)),
                 })
             }
@@ -469,7 +473,8 @@ mod tests {
     #[test]
     fn a_step_of_time_with_number_arguments_evaluates_like_the_general_call() {
         let fast = DriveExpr::parse("STEP(TIME,1,2,3,4) + STEP5(Time,0,0,2,-1)").expect("parse");
-        let general = DriveExpr::parse("STEP(TIME+0,1,2,3,4) + STEP5(Time,0,0,2,-(1))").expect("parse");
+        let general =
+            DriveExpr::parse("STEP(TIME+0,1,2,3,4) + STEP5(Time,0,0,2,-(1))").expect("parse");
         assert!(matches!(&fast.root, Node::Bin(_, a, _) if matches!(**a, Node::TimeStep(..))));
         assert!(matches!(&general.root, Node::Bin(_, a, _) if matches!(**a, Node::Call(..))));
         for k in 0..=40 {
