@@ -116,8 +116,30 @@ fn bad_expression_shows_a_caret_under_the_column() {
 
 #[test]
 fn unknown_function_is_an_error() {
-    let r = fails(&["profile", "SIN(Time)", "--to", "1", "--step", "1"]);
+    let r = fails(&["profile", "TAN(Time)", "--to", "1", "--step", "1"]);
     assert!(r.stderr.contains("column 1"), "{}", r.stderr);
+}
+
+#[test]
+fn sin_and_cos_take_radians_and_point_at_a_missing_parenthesis() {
+    let r = ok(&[
+        "profile",
+        "30*SIN(0.5*TIME) + COS(0)",
+        "--to",
+        "6.283185307179586",
+        "--step",
+        "3.141592653589793",
+    ]);
+    let rows = rows(&r.stdout);
+    assert_eq!(rows.len(), 3);
+    assert_eq!(rows[0].1, 1.0);
+    assert!((rows[1].1 - 31.0).abs() < 1e-9, "{rows:?}");
+    let r = fails(&["profile", "30*SIN(0.5*TIME", "--to", "1", "--step", "1"]);
+    assert!(
+        r.stderr.contains("column 16") && r.stderr.contains("^ here"),
+        "{}",
+        r.stderr
+    );
 }
 
 #[test]

@@ -311,7 +311,7 @@ fn excitation_is_drawn_by_seed_and_duration_and_records_its_commands() {
     assert!(
         config.contains("# drives generated for 30 s by:\n# [generator]\n")
             && config.contains("# seed = 2\n")
-            && config.contains("# left = \"("),
+            && config.contains("# left = \"STEP(TIME,0,0,"),
         "the program is recorded: {config}"
     );
     assert_eq!(a.command_mode(), Some(dslv_types::CommandMode::Velocity));
