@@ -4,7 +4,8 @@
 //! belt-carried shear displacement, compaction resistance, a scaled lateral shear),
 //! with quadratic hydrodynamic drag and a constant current force. It replaces the seed
 //! paper's RecurDyn model (sections 4.1–4.2); see docs/simulator.md for the model,
-//! conventions and validation.
+//! conventions and validation. Besides the paper's scenarios it generates seeded
+//! excitation programs for system identification ([`Generator`]).
 //!
 //! ```
 //! use dslv_sim::{simulate, Scenario};
@@ -13,6 +14,9 @@
 //! let traj = simulate(&s.config, &s.left, &s.right, Seconds(2.0), &mut |_| {})?;
 //! assert_eq!(traj.len(), 21); // t = 0, 0.1, ..., 2.0 s
 //! assert!(traj.samples[20].state.vx.0 > 0.0);
+//! // A generated excitation program, drawn for seed 2 over 60 s: ordinary expressions.
+//! let e = Scenario::named("excitation")?.with_seed(2)?.with_duration(Seconds(60.0))?;
+//! assert!(e.left.source().starts_with("STEP(TIME,0,0,"));
 //! # Ok::<(), dslv_sim::SimError>(())
 //! ```
 
