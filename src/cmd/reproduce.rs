@@ -417,11 +417,17 @@ fn generalisation(
     let t0 = Instant::now();
     let (icr, _) = dslv_svr::IcrModel::identify(runs, fraction)
         .context("identifying the ICR model on excitation seed 1")?;
-    models.push((gen_model("icr", t0.elapsed().as_secs_f64()), dslv_svr::AnyModel::Icr(icr)));
+    models.push((
+        gen_model("icr", t0.elapsed().as_secs_f64()),
+        dslv_svr::AnyModel::Icr(icr),
+    ));
     let t0 = Instant::now();
     let (arx, _) = dslv_svr::ArxModel::fit(runs, method.config.features, fraction)
         .context("fitting the ARX model on excitation seed 1")?;
-    models.push((gen_model("arx", t0.elapsed().as_secs_f64()), dslv_svr::AnyModel::Arx(arx)));
+    models.push((
+        gen_model("arx", t0.elapsed().as_secs_f64()),
+        dslv_svr::AnyModel::Arx(arx),
+    ));
     for (m, model) in &models {
         model
             .save(&model_dir.join(format!("generalisation-{}.msgpack", m.label)))
@@ -486,7 +492,11 @@ fn generalisation(
             description,
             pose,
             dead_reckoning,
-            truth_xy: t.samples.iter().map(|s| (s.state.x.0, s.state.y.0)).collect(),
+            truth_xy: t
+                .samples
+                .iter()
+                .map(|s| (s.state.x.0, s.state.y.0))
+                .collect(),
             free_runs_xy,
         });
     }

@@ -61,7 +61,10 @@ fn cell(v: Option<f64>, digits: usize) -> String {
 
 /// The section's tables (one per quantity and horizon) and its text.
 pub fn blocks(g: &Generalisation, figures: Vec<Figure>) -> Vec<Block> {
-    let mut b = vec![Block::Heading(2, "Generalisation: runs the models never saw".into())];
+    let mut b = vec![Block::Heading(
+        2,
+        "Generalisation: runs the models never saw".into(),
+    )];
     b.push(Block::Paragraph(format!(
         "Every model kind is trained on one run, {} (`{}`), and then predicts other drive \
          programs in free run: from a recorded state, only the recorded track commands, for \

@@ -5,8 +5,13 @@ use std::path::Path;
 
 use crate::common::{fails_in, ok_in, s, tempdir};
 
-/// A small search so the SVR trains in seconds.
-const TINY_TRAIN: &str = "[pso]\npopulation = 4\niterations = 2\n[fitness]\nmode = \"holdout\"\nfraction = 0.25\n";
+/// configs/train/quick.toml with a smaller swarm, so the SVR trains in seconds.
+fn tiny_train() -> String {
+    std::fs::read_to_string(crate::common::repo_path("configs/train/quick.toml"))
+        .unwrap()
+        .replace("population = 12", "population = 4")
+        .replace("iterations = 8", "iterations = 2")
+}
 
 fn simulate(dir: &Path, args: &[&str], out: &str) {
     let mut a = vec!["simulate"];
@@ -21,11 +26,24 @@ fn every_kind_trains_on_an_excitation_run_and_is_scored_on_a_program_it_never_sa
     let d = dir.path();
     simulate(
         d,
-        &["--scenario", "excitation", "--seed", "1", "--duration", "90"],
+        &[
+            "--scenario",
+            "excitation",
+            "--seed",
+            "1",
+            "--duration",
+            "90",
+        ],
         "exc.msgpack",
     );
-    simulate(d, &["--scenario", "variable", "--duration", "40"], "var.msgpack");
-    std::fs::write(d.join("tiny.toml"), TINY_TRAIN).unwrap();
+    simulate(
+        d,
+        &["--scenario", "variable", "--duration", "40"],
+        "var.msgpack",
+    );
+    let tiny = tiny_train();
+    assert!(tiny.contains("population = 4"), "{tiny}");
+    std::fs::write(d.join("tiny.toml"), tiny).unwrap();
     for kind in ["svr", "icr", "arx"] {
         let r = ok_in(
             d,
@@ -41,7 +59,11 @@ fn every_kind_trains_on_an_excitation_run_and_is_scored_on_a_program_it_never_sa
                 &format!("{kind}.msgpack"),
             ],
         );
-        assert!(r.stdout.contains("commands"), "{kind} takes the commands:\n{}", r.stdout);
+        assert!(
+            r.stdout.contains("commands"),
+            "{kind} takes the commands:\n{}",
+            r.stdout
+        );
     }
     let r = ok_in(
         d,
@@ -69,7 +91,10 @@ fn every_kind_trains_on_an_excitation_run_and_is_scored_on_a_program_it_never_sa
     // One row per model and run, then persistence and dead reckoning for the run.
     assert_eq!(rows.len(), 5, "{json:#}");
     let kinds: Vec<&str> = rows.iter().map(|r| r["kind"].as_str().unwrap()).collect();
-    assert_eq!(kinds, ["svr", "icr", "arx", "persistence", "dead-reckoning"]);
+    assert_eq!(
+        kinds,
+        ["svr", "icr", "arx", "persistence", "dead-reckoning"]
+    );
     for row in rows {
         assert_eq!(row["run"], "var.msgpack");
         assert_eq!(row["block"], "whole");
@@ -87,11 +112,20 @@ fn every_kind_trains_on_an_excitation_run_and_is_scored_on_a_program_it_never_sa
     let r = fails_in(
         d,
         &[
-            "evaluate", "--model", "svr.msgpack", "--data", "var.msgpack", "--json",
+            "evaluate",
+            "--model",
+            "svr.msgpack",
+            "--data",
+            "var.msgpack",
+            "--json",
             "svr.msgpack",
         ],
     );
-    assert!(r.stderr.contains("json") || r.stderr.contains("same file"), "{}", r.stderr);
+    assert!(
+        r.stderr.contains("json") || r.stderr.contains("same file"),
+        "{}",
+        r.stderr
+    );
 }
 
 #[test]
@@ -107,25 +141,61 @@ fn the_baselines_and_commands_models_refuse_data_without_what_they_take() {
     );
     let r = fails_in(
         d,
-        &["train", "--kind", "icr", "--data", "force.msgpack", "-o", "icr.msgpack"],
+        &[
+            "train",
+            "--kind",
+            "icr",
+            "--data",
+            "force.msgpack",
+            "-o",
+            "icr.msgpack",
+        ],
     );
     assert!(r.stderr.contains("belt speeds"), "{}", r.stderr);
     assert!(!d.join("icr.msgpack").exists());
     // A commands model on a run without recorded commands (a version 2 example).
-    simulate(d, &["--scenario", "constant", "--duration", "30"], "c.msgpack");
+    simulate(
+        d,
+        &["--scenario", "constant", "--duration", "30"],
+        "c.msgpack",
+    );
     ok_in(
         d,
-        &["train", "--kind", "arx", "--data", "c.msgpack", "-o", "arx.msgpack"],
+        &[
+            "train",
+            "--kind",
+            "arx",
+            "--data",
+            "c.msgpack",
+            "-o",
+            "arx.msgpack",
+        ],
     );
     let old = crate::common::repo_path("datasets/examples/turn.csv");
     let r = fails_in(
         d,
-        &["evaluate", "--model", "arx.msgpack", "--data", s(&old), "--block", "whole"],
+        &[
+            "evaluate",
+            "--model",
+            "arx.msgpack",
+            "--data",
+            s(&old),
+            "--block",
+            "whole",
+        ],
     );
     assert!(r.stderr.contains("no recorded command"), "{}", r.stderr);
     let r = fails_in(
         d,
-        &["predict", "--model", "arx.msgpack", "--data", s(&old), "-o", "p.csv"],
+        &[
+            "predict",
+            "--model",
+            "arx.msgpack",
+            "--data",
+            s(&old),
+            "-o",
+            "p.csv",
+        ],
     );
     assert!(r.stderr.contains("no recorded command"), "{}", r.stderr);
 }

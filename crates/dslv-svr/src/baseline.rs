@@ -283,7 +283,8 @@ impl OneStepModel for IcrModel {
 }
 
 /// A linear one-step model of the learner's features: each of the six targets of the
-/// feature set is an affine function of its inputs, fitted by least squares.
+/// feature set is an affine function of its inputs, fitted by (ridge-stabilised) least
+/// squares.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct ArxModel {
     features: FeatureSet,
@@ -299,8 +300,10 @@ impl ArxModel {
     /// Fits the six targets of `features` (resolved like the SVR's) on the training
     /// blocks of `trajectories`.
     ///
-    /// Errors: the data checks of training, [`SvrError::Unidentifiable`] when an input
-    /// never varies (its coefficient is not determined).
+    /// Columns are standardised and a tiny ridge keeps the fit defined when an input never
+    /// varies (a run with one constant command): that input's coefficient is then 0.
+    ///
+    /// Errors: the data checks of training.
     pub fn fit(
         trajectories: &[Trajectory],
         features: FeatureChoice,
@@ -324,31 +327,23 @@ impl ArxModel {
             });
         }
         let d = features.input_len();
+        let inputs: Vec<&[f64]> = set.pairs.iter().map(|p| p.input.as_slice()).collect();
         let mut coefficients = Vec::with_capacity(6);
         let mut residual_rms = Vec::with_capacity(6);
         for (j, name) in features.target_names().iter().enumerate() {
-            let rows: Vec<Vec<f64>> = set
-                .pairs
+            let y: Vec<f64> = set.pairs.iter().map(|p| p.target[j]).collect();
+            let w = pipeline::linear_fit(&inputs, &y);
+            let rms = (inputs
                 .iter()
-                .map(|p| {
-                    let mut r = p.input.clone();
-                    r.push(1.0);
-                    r.push(p.target[j]);
-                    r
-                })
-                .collect();
-            let w = least_squares(&rows, d + 1, "arx")?;
-            let rms = (rows
-                .iter()
-                .map(|r| {
-                    (r[..=d].iter().zip(&w).map(|(a, b)| a * b).sum::<f64>() - r[d + 1]).powi(2)
-                })
+                .zip(&y)
+                .map(|(x, t)| (pipeline::linear_eval(&w, x) - t).powi(2))
                 .sum::<f64>()
-                / rows.len() as f64)
+                / y.len() as f64)
                 .sqrt();
             residual_rms.push((name.to_string(), rms));
             coefficients.push(w);
         }
+        debug_assert!(coefficients.iter().all(|w| w.len() == d + 1));
         let model = ArxModel {
             features,
             command_mode: set.command_mode,
@@ -614,25 +609,25 @@ mod tests {
         // Δθ = ω_kin·dt = (V_r − V_l)/g·dt is linear in the commands: exact.
         let dtheta = &report.residual_rms[2];
         assert_eq!(dtheta.0, "dtheta");
-        assert!(dtheta.1 < 1e-12, "{dtheta:?}");
+        assert!(dtheta.1 < 1e-9, "{dtheta:?}");
         let w = &arx.coefficients()[2];
         let g = truth.effective_gauge_m();
         assert!(
-            (w[5] + DT / g).abs() < 1e-9 && (w[6] - DT / g).abs() < 1e-9,
+            (w[5] + DT / g).abs() < 1e-7 && (w[6] - DT / g).abs() < 1e-7,
             "{w:?}"
         );
     }
 
     #[test]
-    fn arx_with_a_constant_input_is_not_identified() {
+    fn arx_with_a_constant_input_gives_it_no_weight_and_still_fits() {
         let mut run = run_of(&truth(), 300);
         for s in &mut run.samples {
             s.command = Some(TrackCommand::BeltSpeeds(BeltSpeeds::default()));
         }
-        let e = ArxModel::fit(&[run], FeatureChoice::Commands, 1.0).expect_err("constant");
-        assert!(
-            matches!(e, SvrError::Unidentifiable { kind: "arx", .. }),
-            "{e}"
-        );
+        let (arx, _) = ArxModel::fit(&[run], FeatureChoice::Commands, 1.0).expect("fit");
+        for w in arx.coefficients() {
+            assert_eq!((w[5], w[6]), (0.0, 0.0), "{w:?}");
+            assert!(w.iter().all(|v| v.is_finite()));
+        }
     }
 }

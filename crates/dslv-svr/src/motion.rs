@@ -667,7 +667,9 @@ impl MotionModel {
     pub(crate) fn check(&self) -> Result<(), String> {
         let d = self.features.input_len();
         if let Some(l) = &self.linear
-            && (l.len() != 6 || l.iter().any(|w| w.len() != d + 1 || w.iter().any(|v| !v.is_finite())))
+            && (l.len() != 6
+                || l.iter()
+                    .any(|w| w.len() != d + 1 || w.iter().any(|v| !v.is_finite())))
         {
             return Err("the linear prior does not match the feature set".into());
         }

@@ -421,7 +421,13 @@ pub(crate) fn linear_fit(x: &[&[f64]], y: &[f64]) -> Vec<f64> {
     let mut b = nalgebra::DVector::<f64>::zeros(d);
     for (r, t) in x.iter().zip(y) {
         let z: Vec<f64> = (0..d)
-            .map(|j| if sd[j] > 0.0 { (r[j] - mean[j]) / sd[j] } else { 0.0 })
+            .map(|j| {
+                if sd[j] > 0.0 {
+                    (r[j] - mean[j]) / sd[j]
+                } else {
+                    0.0
+                }
+            })
             .collect();
         for i in 0..d {
             b[i] += z[i] * (t - ym);
@@ -670,7 +676,8 @@ pub(crate) mod tests {
         for row in &set.x {
             assert!(row.iter().all(|v| (0.0..=1.0).contains(v)));
         }
-        let whole = training_set(&[a], FeatureSet::Paper, Scaling::WholeSeries, 0.7, false).unwrap();
+        let whole =
+            training_set(&[a], FeatureSet::Paper, Scaling::WholeSeries, 0.7, false).unwrap();
         assert!(whole.input_scaler.max()[0] > train_max_x);
     }
 
@@ -736,7 +743,14 @@ pub(crate) mod tests {
     fn folds_validate_after_they_fit() {
         let a = skid_steer(61, 0.1, 50.0, 80.0, 0.0);
         let b = skid_steer(41, 0.1, 50.0, 80.0, 0.0);
-        let set = training_set(&[a, b], FeatureSet::Forces, Scaling::TrainBlock, 0.99, false).unwrap();
+        let set = training_set(
+            &[a, b],
+            FeatureSet::Forces,
+            Scaling::TrainBlock,
+            0.99,
+            false,
+        )
+        .unwrap();
         for folds in [
             holdout_fold(&set.pairs, 0.25),
             forward_chaining_folds(&set.pairs, 3),
