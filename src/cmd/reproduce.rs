@@ -59,7 +59,12 @@ and with dslv's honest default.\n\
 3. Writes DIR/report.md and DIR/report.html (plots inline) with the paper's Tables 2-4 \
 beside this run's numbers, persistence skill, free-run fit %, hyperparameters, run times, \
 configuration, version and git commit; the plots as SVG and PNG in DIR/plots.\n\
-4. Saves the datasets (DIR/data) and models (DIR/models) so `dslv evaluate` and \
+4. Generalisation: trains the SVR model (our default), the ICR kinematic model and the \
+ARX model on a 600 s excitation run (seed 1), and scores their free runs on the paper's \
+three drive programs (on the full-scale vehicle) and on excitation seed 2: position and \
+heading error after 10, 30 and 60 s, beside dead reckoning and persistence, with \
+ground-plane plots.\n\
+5. Saves the datasets (DIR/data) and models (DIR/models) so `dslv evaluate` and \
 `dslv predict` can be re-run on them.\n\n\
 --quick (the default) uses small swarms and takes under two minutes on two cores after the build (docs/performance.md has the measured times); --paper uses \
 the paper's 500 particles x 50 iterations. The run is written to DIR.partial and renamed \

@@ -105,9 +105,50 @@ fn reproduce_tiny_writes_a_complete_report_with_datasets_and_models() {
             assert!(md.contains(&format!("plots/{stem}.svg")), "{stem} linked");
         }
     }
+    // The generalisation section: three kinds trained on excitation seed 1, four
+    // held-out runs with a ground-plane plot each, position and heading tables.
+    assert!(
+        md.contains("Generalisation: runs the models never saw"),
+        "{md}"
+    );
+    for kind in ["svr", "icr", "arx"] {
+        assert!(
+            out.join(format!("models/generalisation-{kind}.msgpack"))
+                .is_file(),
+            "{kind} generalisation model"
+        );
+    }
+    let held_out = [
+        "constant-program",
+        "variable-program",
+        "prototype-program",
+        "excitation-2",
+    ];
+    for run in held_out.iter().chain(&["excitation-1"]) {
+        assert!(
+            out.join(format!("data/{run}.msgpack")).is_file(),
+            "{run} dataset"
+        );
+    }
+    for run in held_out {
+        assert!(
+            md.contains(&format!("plots/generalisation-{run}.svg")),
+            "{run} plot"
+        );
+    }
+    for h in ["10", "30", "60"] {
+        assert!(
+            md.contains(&format!("Position error after {h} s")),
+            "{h} s table"
+        );
+        assert!(
+            md.contains(&format!("Heading error after {h} s")),
+            "{h} s table"
+        );
+    }
     assert_eq!(
         html.matches("<svg").count(),
-        15,
+        15 + held_out.len(),
         "every plot inline in the HTML"
     );
 

@@ -94,7 +94,9 @@ pub struct TrainConfig {
 impl Default for TrainConfig {
     /// The honest default: increments from rotation-invariant inputs, scaling from the
     /// training block's quartiles, forward-chaining fitness with 3 folds, a log-scale box with ε
-    /// capped, a ring swarm of 40 particles for 30 iterations.
+    /// capped, a ring swarm of 12 particles for 8 iterations whose fits use at most 1,400
+    /// pairs (`search.max_pairs`), and a linear prior. Bounded: a 600 s excitation run at
+    /// 0.1 s (4,200 training pairs) trains in about 5 minutes on two cores.
     fn default() -> Self {
         Self {
             features: FeatureChoice::Auto,
@@ -103,7 +105,11 @@ impl Default for TrainConfig {
             train_fraction: 0.7,
             fitness: FitnessMode::default(),
             search: SearchBox::default(),
-            pso: PsoConfig::default(),
+            pso: PsoConfig {
+                population: 12,
+                iterations: 8,
+                ..PsoConfig::default()
+            },
             bayes: BayesConfig::default(),
             solver: SolverConfig::default(),
         }
