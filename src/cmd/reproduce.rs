@@ -66,7 +66,7 @@ heading error after 10, 30 and 60 s, beside dead reckoning and persistence, with
 ground-plane plots.\n\
 5. Saves the datasets (DIR/data) and models (DIR/models) so `dslv evaluate` and \
 `dslv predict` can be re-run on them.\n\n\
---quick (the default) uses small swarms and takes under two minutes on two cores after the build (docs/performance.md has the measured times); --paper uses \
+--quick (the default) uses small swarms and takes a few minutes on two cores after the build (about 5 of them train the generalisation section's SVR on 4,200 pairs) (docs/performance.md has the measured times); --paper uses \
 the paper's 500 particles x 50 iterations. The run is written to DIR.partial and renamed \
 to DIR when complete: an interrupted run leaves DIR as it was, and a rerun starts afresh.";
 
@@ -76,7 +76,7 @@ pub struct Args {
     /// Output directory (replaced when the run completes; refused if it holds other files).
     #[arg(long, value_name = "DIR", default_value = "report")]
     pub out: PathBuf,
-    /// Small swarms: under two minutes on two cores after the build (the default).
+    /// Small swarms: a few minutes on two cores after the build (the default).
     #[arg(long, conflicts_with = "paper")]
     pub quick: bool,
     /// The paper's swarm for its method: 500 particles x 50 iterations.
@@ -416,7 +416,10 @@ fn generalisation(
     };
     let mut models: Vec<(GenModel, dslv_svr::AnyModel)> = Vec::new();
     let (svr, _, secs) = train(bars, "excitation-1", &method, &train_run)?;
-    models.push((gen_model("svr", secs), dslv_svr::AnyModel::Svr(svr)));
+    models.push((
+        gen_model("svr", secs),
+        dslv_svr::AnyModel::Svr(Box::new(svr)),
+    ));
     let runs = std::slice::from_ref(&train_run);
     let fraction = method.config.train_fraction;
     let t0 = Instant::now();

@@ -8,7 +8,7 @@ use crate::common::{fails_in, ok_in, s, tempdir};
 /// configs/train/quick.toml with a smaller swarm, so the SVR trains in seconds.
 fn tiny_train() -> String {
     std::fs::read_to_string(crate::common::repo_path("configs/train/quick.toml"))
-        .unwrap()
+        .expect("configs/train/quick.toml")
         .replace("population = 12", "population = 4")
         .replace("iterations = 8", "iterations = 2")
 }

@@ -456,7 +456,7 @@ fn least_squares<R: AsRef<[f64]>>(
         .fold((0.0f64, f64::INFINITY), |(hi, lo), v| {
             (hi.max(*v), lo.min(*v))
         });
-    if !(min > MIN_CONDITION * max) {
+    if min.is_nan() || min <= MIN_CONDITION * max {
         return Err(SvrError::Unidentifiable {
             kind,
             reason: format!(

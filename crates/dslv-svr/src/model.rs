@@ -125,7 +125,7 @@ pub trait OneStepModel: Send + Sync {
 #[derive(Clone, Debug, PartialEq)]
 pub enum AnyModel {
     /// A PSO-SVR model.
-    Svr(MotionModel),
+    Svr(Box<MotionModel>),
     /// An identified ICR kinematic model.
     Icr(IcrModel),
     /// A least-squares linear model.
@@ -156,7 +156,7 @@ impl AnyModel {
     /// The model behind the common interface.
     pub fn as_model(&self) -> &dyn OneStepModel {
         match self {
-            Self::Svr(m) => m,
+            Self::Svr(m) => m.as_ref(),
             Self::Icr(m) => m,
             Self::Arx(m) => m,
         }
@@ -181,7 +181,7 @@ impl AnyModel {
             })
         }
         match self {
-            Self::Svr(m) => enc(ModelKind::Svr, m),
+            Self::Svr(m) => enc(ModelKind::Svr, m.as_ref()),
             Self::Icr(m) => enc(ModelKind::Icr, m),
             Self::Arx(m) => enc(ModelKind::Arx, m),
         }
@@ -229,7 +229,7 @@ impl AnyModel {
                 .map_err(|e| e.to_string())
         }
         let model = match kind {
-            ModelKind::Svr => AnyModel::Svr(dec(bytes).map_err(corrupt)?),
+            ModelKind::Svr => AnyModel::Svr(Box::new(dec(bytes).map_err(corrupt)?)),
             ModelKind::Icr => AnyModel::Icr(dec(bytes).map_err(corrupt)?),
             ModelKind::Arx => AnyModel::Arx(dec(bytes).map_err(corrupt)?),
         };

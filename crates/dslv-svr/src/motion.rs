@@ -647,7 +647,7 @@ impl MotionModel {
 
     /// The model as MessagePack bytes (see [`AnyModel::to_bytes`]).
     pub fn to_bytes(&self) -> Result<Vec<u8>, SvrError> {
-        AnyModel::Svr(self.clone()).to_bytes()
+        AnyModel::Svr(Box::new(self.clone())).to_bytes()
     }
 
     /// Reads an SVR model from MessagePack bytes; `origin` names the source in errors.
@@ -660,7 +660,7 @@ impl MotionModel {
 
     fn only_svr(m: AnyModel, origin: &str) -> Result<Self, SvrError> {
         match m {
-            AnyModel::Svr(m) => Ok(m),
+            AnyModel::Svr(m) => Ok(*m),
             other => Err(SvrError::WrongModelKind {
                 origin: origin.to_string(),
                 found: other.kind().name(),
@@ -697,7 +697,7 @@ impl MotionModel {
 
     /// Writes the model atomically (see [`AnyModel::save`]).
     pub fn save(&self, path: &Path) -> Result<(), SvrError> {
-        AnyModel::Svr(self.clone()).save(path)
+        AnyModel::Svr(Box::new(self.clone())).save(path)
     }
 
     /// Reads an SVR model written by [`MotionModel::save`].
