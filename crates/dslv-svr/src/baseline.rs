@@ -98,7 +98,7 @@ impl IcrModel {
     /// Every pair of samples gives three equations linear in (y_l, y_r, x_ICR, d_X, d_Y),
     /// from the commanded belt speeds of the first and the measured body velocities
     /// (vx, vy, ω) and heading θ of the second, where the command has held for
-    /// [`SETTLE_S`] (steady responses only):
+    /// `SETTLE_S` = 2 s (steady responses only):
     /// vx − V_l = ω·y_l + c·d_X + s·d_Y, vx − V_r = ω·y_r + c·d_X + s·d_Y,
     /// vy = −ω·x_ICR − s·d_X + c·d_Y (c = cos θ, s = sin θ).
     ///
