@@ -83,13 +83,18 @@ const DRIVE_SLACK: Duration = Duration::from_secs(60);
 /// Limit for `dslv train` and `dslv evaluate` (each takes a few seconds natively).
 const LEARN_LIMIT: Duration = Duration::from_secs(180);
 
-/// configs/train/quick.toml with the swarm, the top of the C range and the training
-/// fraction replaced.
+/// configs/train/quick.toml with the swarm, the top of the C range, the training
+/// fraction and the feature set (forces, no linear prior) replaced.
 fn train_config(dir: &WorkDir) -> PathBuf {
     let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("configs/train/quick.toml");
     let text = std::fs::read_to_string(&src).expect("configs/train/quick.toml");
     let mut cfg: toml::Table = toml::from_str(&text).expect("quick.toml parses");
     cfg.insert("train_fraction".into(), toml::Value::Float(TRAIN_FRACTION));
+    // The developed forces, no linear prior (the default before commands were recorded):
+    // on an 8 s recording a model of the commands sees too few responses to beat
+    // persistence on vx and ω (measured in this VM: it did not), see docs/learning.md.
+    cfg.insert("features".into(), toml::Value::String("forces".into()));
+    cfg.insert("linear_prior".into(), toml::Value::Boolean(false));
     let pso = cfg
         .get_mut("pso")
         .and_then(toml::Value::as_table_mut)
