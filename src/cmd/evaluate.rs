@@ -120,7 +120,12 @@ pub fn run(a: Args) -> Result<()> {
             let one = evaluate(model, std::slice::from_ref(t), block).with_context(|| {
                 format!("cannot evaluate {} on {}", path.display(), run.display())
             })?;
-            rows.push(Row::new(&path.display().to_string(), run, &one));
+            rows.push(Row::new(
+                &path.display().to_string(),
+                one.kind.name(),
+                run,
+                &one,
+            ));
             if mi == 0 {
                 first_runs.push(one);
             }
@@ -140,7 +145,7 @@ pub fn run(a: Args) -> Result<()> {
         if let (true, Some(g)) = (speeds, gauge) {
             let dr = IcrModel::nominal(g, dt);
             if let Ok(e) = evaluate(&dr, std::slice::from_ref(t), block) {
-                rows.push(Row::new("dead-reckoning", run, &e));
+                rows.push(Row::new("dead-reckoning", "dead-reckoning", run, &e));
                 references.push((format!("dead-reck:{}", label(run)), e));
             }
         }
@@ -224,39 +229,22 @@ fn key(h: f64) -> String {
 }
 
 impl Row {
-    fn new(model: &str, run: &Path, e: &Evaluation) -> Self {
+    fn new(model: &str, kind: &str, run: &Path, e: &Evaluation) -> Self {
+        let by_horizon = |f: fn(&dslv_svr::PoseError) -> Option<f64>| {
+            e.pose.iter().map(|p| (key(p.horizon_s), f(p))).collect()
+        };
         let per_state = |f: &dyn Fn(&dslv_svr::StateScore) -> f64| {
             e.states.iter().map(|s| (s.state.clone(), f(s))).collect()
         };
         Row {
             model: model.to_string(),
             run: run.display().to_string(),
-            kind: if model == "dead-reckoning" {
-                model.to_string()
-            } else {
-                e.kind.name().to_string()
-            },
+            kind: kind.to_string(),
             block: block_name(e.block),
-            position_error_m: e
-                .pose
-                .iter()
-                .map(|p| (key(p.horizon_s), p.position_median_m))
-                .collect(),
-            heading_error_deg: e
-                .pose
-                .iter()
-                .map(|p| (key(p.horizon_s), p.heading_median_deg))
-                .collect(),
-            position_error_max_m: e
-                .pose
-                .iter()
-                .map(|p| (key(p.horizon_s), p.position_max_m))
-                .collect(),
-            heading_error_max_deg: e
-                .pose
-                .iter()
-                .map(|p| (key(p.horizon_s), p.heading_max_deg))
-                .collect(),
+            position_error_m: by_horizon(|p| p.position_median_m),
+            heading_error_deg: by_horizon(|p| p.heading_median_deg),
+            position_error_max_m: by_horizon(|p| p.position_max_m),
+            heading_error_max_deg: by_horizon(|p| p.heading_max_deg),
             windows: e
                 .pose
                 .iter()

@@ -169,8 +169,13 @@ pub fn run(a: Args) -> Result<()> {
     }
     print!("{}", summary(&report));
     cli::wrote(&a.output);
-    if let Some(path) = &a.report {
-        let text = toml::to_string(&report).context("cannot encode the training report")?;
+    write_report(a.report.as_deref(), &report)
+}
+
+/// Writes the training report as TOML to `--report`, if given.
+fn write_report(path: Option<&Path>, report: &impl serde::Serialize) -> Result<()> {
+    if let Some(path) = path {
+        let text = toml::to_string(report).context("cannot encode the training report")?;
         files::write_atomic(path, text.as_bytes())?;
         cli::wrote(path);
     }
@@ -200,12 +205,7 @@ fn run_baseline(
         .with_context(|| format!("cannot write the model {}", a.output.display()))?;
     print!("{}", baseline_summary(&report));
     cli::wrote(&a.output);
-    if let Some(path) = &a.report {
-        let text = toml::to_string(&report).context("cannot encode the training report")?;
-        files::write_atomic(path, text.as_bytes())?;
-        cli::wrote(path);
-    }
-    Ok(())
+    write_report(a.report.as_deref(), &report)
 }
 
 /// The summary printed after identifying a baseline.

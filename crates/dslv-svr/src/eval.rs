@@ -154,8 +154,7 @@ fn median(v: &mut [f64]) -> Option<f64> {
     })
 }
 
-/// Position \[m\] and heading \[°\] errors of free runs over `horizon` steps started every
-/// `stride` steps of `s` (with their drive inputs `u`), and the same for persistence.
+/// Position \[m\] and heading \[°\] errors at one horizon, and the same for persistence.
 #[derive(Default)]
 struct PoseSums {
     pos: Vec<f64>,
@@ -164,30 +163,38 @@ struct PoseSums {
     head_hold: Vec<f64>,
 }
 
+/// Free runs started every `stride` steps of `s` (with their drive inputs `u`), scored
+/// at each of `horizons` (steps) that fits: one run per start, as long as the longest
+/// horizon that fits, so the shorter horizons reuse its states.
 fn pose_windows(
     model: &dyn OneStepModel,
     s: &[dslv_types::Sample],
     u: &[[f64; 2]],
-    horizon: usize,
+    horizons: &[usize],
     stride: usize,
-    acc: &mut PoseSums,
+    acc: &mut [PoseSums],
 ) {
-    if horizon == 0 {
-        return;
-    }
+    let dist = |a: &VehicleState, b: &VehicleState| (a.x.0 - b.x.0).hypot(a.y.0 - b.y.0);
+    let turn =
+        |a: &VehicleState, b: &VehicleState| wrap_angle(a.theta.0 - b.theta.0).abs().to_degrees();
     let mut start = 0;
-    while start + horizon < s.len() {
-        let run = model.free_run(&s[start].state, &u[start..start + horizon]);
-        let end = &s[start + horizon].state;
-        let (p, q) = (run[horizon - 1], &s[start].state);
-        let dist = |a: &VehicleState, b: &VehicleState| (a.x.0 - b.x.0).hypot(a.y.0 - b.y.0);
-        let turn = |a: &VehicleState, b: &VehicleState| {
-            wrap_angle(a.theta.0 - b.theta.0).abs().to_degrees()
+    loop {
+        let fits = |h: usize| h > 0 && start + h < s.len();
+        let Some(reach) = horizons.iter().copied().filter(|h| fits(*h)).max() else {
+            break;
         };
-        acc.pos.push(dist(&p, end));
-        acc.head.push(turn(&p, end));
-        acc.pos_hold.push(dist(q, end));
-        acc.head_hold.push(turn(q, end));
+        let run = model.free_run(&s[start].state, &u[start..start + reach]);
+        let q = &s[start].state;
+        for (h, a) in horizons.iter().zip(acc.iter_mut()) {
+            if !fits(*h) {
+                continue;
+            }
+            let (p, end) = (&run[h - 1], &s[start + h].state);
+            a.pos.push(dist(p, end));
+            a.head.push(turn(p, end));
+            a.pos_hold.push(dist(q, end));
+            a.head_hold.push(turn(q, end));
+        }
         start += stride.max(1);
     }
 }
@@ -242,9 +249,7 @@ pub fn evaluate(
             .iter()
             .map(|x| features.drive_input(x).unwrap_or([f64::NAN; 2]))
             .collect();
-        for (k, h) in pose_steps.iter().enumerate() {
-            pose_windows(model, s, &u, *h, stride, &mut pose[k]);
-        }
+        pose_windows(model, s, &u, &pose_steps, stride, &mut pose);
         for (i, w) in s.windows(2).enumerate() {
             let now = w[0].state.to_array();
             let truth = w[1].state.to_array();
