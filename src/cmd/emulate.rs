@@ -27,6 +27,12 @@ pub struct Args {
     /// Simulator configuration file (dslv-sim TOML) instead of a scenario's.
     #[arg(long)]
     pub sim_config: Option<PathBuf>,
+    /// The plant's simulator step [ms] (the simulator's `integration.dt_ms`, default 5).
+    /// A coarser step costs proportionally less CPU: on a machine that cannot step the
+    /// vehicle in real time (a software-emulated VM) `--dt-ms 20` keeps it on time; the
+    /// motion differs by millimetres over a 30 s `variable` run (docs/can.md).
+    #[arg(long)]
+    pub dt_ms: Option<f64>,
     /// Inject a fault: `KIND[:left|right][@SECONDS]`, SECONDS after the drive is first
     /// enabled. KIND: drive-fault, heartbeat-stop, silence, stale-feedback, no-heartbeat,
     /// wrong-sdo, sdo-silent, bus-off. Repeatable.
@@ -48,7 +54,11 @@ pub fn run(args: Args) -> Result<()> {
     };
     let scenario = args.scenario.as_deref().map(load_scenario).transpose()?;
     let cfg = vehicle::gateway_config(args.config.as_ref(), scenario.as_ref())?;
-    let sim = vehicle::sim_config(args.sim_config.as_ref(), scenario.as_ref())?;
+    let mut sim = vehicle::sim_config(args.sim_config.as_ref(), scenario.as_ref())?;
+    if let Some(dt) = args.dt_ms {
+        crate::cmd::simulate::check_dt_ms(dt, sim.integration.sample_interval_s)?;
+        sim.integration.dt_ms = dt;
+    }
     let emu = vehicle::emulated(&cfg, &sim, &args.faults)?;
     let duration = match args.duration {
         Some(d) if d.is_finite() && d > 0.0 => Some(Duration::from_secs_f64(d)),
@@ -78,8 +88,13 @@ pub fn run(args: Args) -> Result<()> {
         dslv_can::run_emulator(bus, emu, duration, crate::cli::shutdown_signal()).await
     })?;
     println!(
-        "emulate: stopped after {:.1} s ({} frames received, {} sent, {} wake-ups)",
-        report.seconds, report.received, report.sent, report.wakeups
+        "emulate: stopped after {:.1} s ({} frames received, {} sent, {} wake-ups, \
+         {} ms of plant time skipped)",
+        report.seconds,
+        report.received,
+        report.sent,
+        report.wakeups,
+        report.skipped.as_millis()
     );
     Ok(())
 }

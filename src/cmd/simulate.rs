@@ -303,7 +303,7 @@ pub fn run(args: Args) -> Result<()> {
 
 /// `--dt-ms` must divide the sample interval into whole steps; says so in the flag's
 /// words (the config check would name `sample_interval_s`, which the user did not set).
-fn check_dt_ms(dt_ms: f64, sample_interval_s: f64) -> Result<()> {
+pub(crate) fn check_dt_ms(dt_ms: f64, sample_interval_s: f64) -> Result<()> {
     if !(dt_ms.is_finite() && dt_ms > 0.0) {
         bail!("--dt-ms {dt_ms}: expected a step > 0 ms (integration.dt_ms)");
     }

@@ -16,7 +16,7 @@ use crate::canopen::{
     sdo_write, state,
 };
 use crate::support::{
-    LoggedFrame, PROMPT, Proc, Vcan, WorkDir, cansend, parse_candump, parse_candump_line,
+    EMULATOR_DT_MS, LoggedFrame, PROMPT, Proc, Vcan, WorkDir, cansend, parse_candump, parse_candump_line,
     relaxed_gateway_config, start_candump,
 };
 
@@ -91,6 +91,8 @@ impl Rig {
         cmd.arg("emulate")
             .arg("--bus")
             .arg(vcan.bus_arg())
+            .arg("--dt-ms")
+            .arg(EMULATOR_DT_MS)
             .arg("--config")
             .arg(&config);
         for f in faults {

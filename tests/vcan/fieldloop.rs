@@ -32,7 +32,7 @@ use std::time::{Duration, Instant};
 
 use dslv_types::{Source, Trajectory};
 
-use crate::support::{PROMPT, Proc, Vcan, WorkDir, relaxed_gateway_config};
+use crate::support::{EMULATOR_DT_MS, PROMPT, Proc, Vcan, WorkDir, relaxed_gateway_config};
 
 /// The `dslv` binary cargo built for these tests.
 const DSLV: &str = env!("CARGO_BIN_EXE_dslv");
@@ -131,6 +131,8 @@ fn record(
         .arg("emulate")
         .arg("--bus")
         .arg(vcan.bus_arg())
+        .arg("--dt-ms")
+        .arg(EMULATOR_DT_MS)
         .arg("--config")
         .arg(config)
         .arg("--scenario")

@@ -18,6 +18,14 @@ pub const WORKDIR_VAR: &str = "DSLV_VCAN_WORKDIR";
 /// software emulation (TCG), where everything runs several times slower than natively.
 pub const PROMPT: Duration = Duration::from_secs(10);
 
+/// The emulated plant's simulator step for `dslv emulate --dt-ms` [ms]: under QEMU's
+/// software emulation the default 5 ms step costs most of a vCPU (about 7 % of a core
+/// natively for gateway and emulator together, and float-heavy code runs tens of times
+/// slower under TCG), and a plant that falls behind delays the drives' TPDOs until the
+/// gateway's feedback watchdog stops the run (seen in CI). 20 ms is a quarter of the
+/// cost; a 30 s `variable` run ends within 4 mm of the 5 ms one.
+pub const EMULATOR_DT_MS: &str = "20";
+
 struct Pool {
     free: Mutex<Vec<String>>,
     returned: Condvar,

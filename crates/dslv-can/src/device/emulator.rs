@@ -38,6 +38,8 @@ pub(crate) const EMCY_PLANT: u16 = 0xFF00;
 /// on the bus (it catches up, step by step, at the next frame or timer). Bounds how late
 /// a plant failure is noticed and how many steps one catch-up takes.
 pub(crate) const PLANT_MAX_LAG: Duration = Duration::from_millis(100);
+/// At most one warning per this interval when the plant skips ahead.
+const SKIP_LOG_EVERY: Duration = Duration::from_secs(5);
 
 /// Motion of one track's sprocket (what a shaft encoder after the gear sees).
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
@@ -1211,6 +1213,12 @@ pub struct VehicleEmulator<P: Plant> {
     reading: PlantReading,
     bus_off_after: Option<Duration>,
     plant_failed: bool,
+    /// The most plant time one pass steps through ([`VehicleEmulator::limit_catch_up`]).
+    max_catch_up: Option<Duration>,
+    /// Plant time skipped because the plant fell further behind than `max_catch_up`.
+    skipped: Duration,
+    /// When a skip was last logged (skips are logged at most every [`SKIP_LOG_EVERY`]).
+    skip_logged: Option<Duration>,
 }
 
 impl<P: Plant> VehicleEmulator<P> {
@@ -1256,8 +1264,29 @@ impl<P: Plant> VehicleEmulator<P> {
                 .find(|f| f.kind == FaultKind::BusOff)
                 .map(|f| f.after),
             plant_failed: false,
+            max_catch_up: None,
+            skipped: Duration::ZERO,
+            skip_logged: None,
             cfg: cfg.clone(),
         })
+    }
+
+    /// Bound how far the plant may fall behind the clock: when a pass finds it more than
+    /// `limit` behind (a machine too slow to step it in real time, such as a
+    /// software-emulated VM, or a process that was not scheduled), the plant skips ahead
+    /// to one step before `now` instead of stepping through the whole backlog, so the
+    /// drives keep answering SYNCs on time and a slow plant cannot starve the bus (the
+    /// vehicle then moves less than the commands ask for that time). The skipped time is
+    /// counted in [`VehicleEmulator::skipped`] and logged. `None` (the default, for the
+    /// sans-I/O use where time is simulated) steps through any backlog.
+    pub fn limit_catch_up(&mut self, limit: Option<Duration>) {
+        self.max_catch_up = limit;
+    }
+
+    /// Plant time skipped so far because the plant fell behind the clock by more than
+    /// the [`VehicleEmulator::limit_catch_up`] limit.
+    pub fn skipped(&self) -> Duration {
+        self.skipped
     }
 
     /// Power on every node at `now` (boot-up frames).
@@ -1374,6 +1403,24 @@ impl<P: Plant> VehicleEmulator<P> {
 
     /// Advance the plant to `now` in fixed steps with the commands applied now.
     fn advance_plant(&mut self, now: Duration, out: &mut Vec<Frame>) {
+        if let Some(limit) = self.max_catch_up
+            && !self.plant_failed
+            && now > self.plant_time + limit.max(self.plant_step)
+        {
+            let resume = now - self.plant_step;
+            let skip = resume - self.plant_time;
+            self.skipped += skip;
+            self.plant_time = resume;
+            if self.skip_logged.is_none_or(|t| now >= t + SKIP_LOG_EVERY) {
+                self.skip_logged = Some(now);
+                tracing::warn!(
+                    "the plant fell {} ms behind real time (this machine cannot step it in \
+                     real time); skipped ahead, {} ms skipped in all",
+                    skip.as_millis(),
+                    self.skipped.as_millis()
+                );
+            }
+        }
         while !self.plant_failed && self.plant_time + self.plant_step <= now {
             let result = self
                 .plant_command()
@@ -1694,5 +1741,40 @@ mod tests {
         );
         assert_eq!(v.drive(Side::Left).dictionary().get(0x6077, 0), 109);
         assert_eq!(v.drive(Side::Right).dictionary().get(0x6077, 0), -109);
+    }
+
+    /// A plant that counts its steps.
+    struct Counting(u64);
+
+    impl Plant for Counting {
+        fn step(&mut self, _c: TrackCommand, _dt: Seconds) -> Result<PlantReading, CanError> {
+            self.0 += 1;
+            Ok(PlantReading::default())
+        }
+    }
+
+    #[test]
+    fn a_plant_far_behind_the_clock_skips_ahead_only_when_catch_up_is_limited() {
+        let cfg = GatewayConfig::default();
+        let step = Duration::from_micros(u64::from(cfg.emulator.plant_step_us));
+        let late = Duration::from_secs(10);
+        let mut out = Vec::new();
+
+        let mut simulated = VehicleEmulator::new(&cfg, Counting(0), &[]).unwrap();
+        simulated.boot(Duration::ZERO, &mut out);
+        simulated.poll(late, &mut out);
+        assert_eq!(simulated.plant.0, late.as_micros() as u64 / step.as_micros() as u64);
+        assert_eq!(simulated.skipped(), Duration::ZERO);
+
+        let mut real_time = VehicleEmulator::new(&cfg, Counting(0), &[]).unwrap();
+        real_time.limit_catch_up(Some(Duration::from_millis(250)));
+        real_time.boot(Duration::ZERO, &mut out);
+        real_time.poll(Duration::from_millis(200), &mut out);
+        let within = real_time.plant.0;
+        assert_eq!(within, 200_000 / step.as_micros() as u64, "200 ms is within the bound");
+        assert_eq!(real_time.skipped(), Duration::ZERO);
+        real_time.poll(late, &mut out);
+        assert_eq!(real_time.plant.0, within + 1, "one step after the skip");
+        assert_eq!(real_time.skipped(), late - step - Duration::from_millis(200));
     }
 }

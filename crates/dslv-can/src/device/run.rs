@@ -21,7 +21,14 @@ pub struct EmulatorReport {
     pub sent: u64,
     /// Times the loop woke up (for a frame or a deadline): the measure of its idle cost.
     pub wakeups: u64,
+    /// Plant time skipped because the machine could not step the plant in real time
+    /// (see [`VehicleEmulator::limit_catch_up`]; zero on a machine fast enough).
+    pub skipped: Duration,
 }
+
+/// How far the plant may fall behind real time in [`run_emulator`] before it skips ahead
+/// (see [`VehicleEmulator::limit_catch_up`]).
+pub const MAX_PLANT_CATCH_UP: Duration = Duration::from_millis(250);
 
 /// The shortest sleep between two emulator passes when a deadline is already due after
 /// a pass (which [`VehicleEmulator::next_deadline`] never returns): a guard against a
@@ -48,6 +55,7 @@ pub async fn run_emulator<B: CanBus, P: Plant>(
         emu.drive(Side::Left).state(),
         emu.drive(Side::Right).state(),
     ];
+    emu.limit_catch_up(Some(MAX_PLANT_CATCH_UP));
     emu.boot(Duration::ZERO, &mut out);
     tokio::pin!(shutdown);
     loop {
@@ -110,5 +118,6 @@ pub async fn run_emulator<B: CanBus, P: Plant>(
         received,
         sent,
         wakeups,
+        skipped: emu.skipped(),
     })
 }
