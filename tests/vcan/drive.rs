@@ -16,8 +16,8 @@ use crate::canopen::{
     sdo_write, state,
 };
 use crate::support::{
-    EMULATOR_DT_MS, LoggedFrame, PROMPT, Proc, Vcan, WorkDir, cansend, parse_candump, parse_candump_line,
-    relaxed_gateway_config, start_candump,
+    EMULATOR_DT_MS, LoggedFrame, PROMPT, Proc, Vcan, WorkDir, cansend, parse_candump,
+    parse_candump_line, relaxed_gateway_config, start_candump,
 };
 
 /// The `dslv` binary cargo built for these tests.

@@ -1730,3 +1730,100 @@ fn a_drive_that_leaves_nmt_operational_is_started_again_and_stopped() {
         rig.assert_safe_state(&report);
     }
 }
+
+/// A closed-loop profile: both belts forward at [`SPEED_R`] until the newest sample's x
+/// passes `stop_at`, then zero; an error once `t` exceeds `fail_after`. Records the time
+/// of every call and the time of the sample it was given.
+struct StopAtX {
+    stop_at: f64,
+    fail_after: f64,
+    calls: std::sync::Arc<std::sync::Mutex<Vec<(f64, Option<f64>)>>>,
+    /// When it first commanded zero; it is finished 0.5 s later.
+    stopped_at: Option<f64>,
+}
+
+impl DriveProfile for StopAtX {
+    fn mode(&self) -> CommandMode {
+        CommandMode::Velocity
+    }
+
+    fn setpoint(&mut self, _t: Seconds) -> TrackCommand {
+        TrackCommand::zero(CommandMode::Velocity)
+    }
+
+    fn command(
+        &mut self,
+        t: Seconds,
+        last: Option<&dslv_types::Sample>,
+    ) -> Result<TrackCommand, String> {
+        self.calls.lock().unwrap().push((t.0, last.map(|s| s.t.0)));
+        if t.0 > self.fail_after {
+            return Err("solver diverged".into());
+        }
+        let go = last.is_none_or(|s| s.state.x.0 < self.stop_at);
+        if !go && self.stopped_at.is_none() {
+            self.stopped_at = Some(t.0);
+        }
+        let v = if go { SPEED_R } else { 0.0 };
+        Ok(TrackCommand::from_values(CommandMode::Velocity, v, v))
+    }
+
+    fn is_finished(&self) -> bool {
+        self.stopped_at.is_some_and(|t0| {
+            self.calls
+                .lock()
+                .unwrap()
+                .last()
+                .is_some_and(|(t, _)| *t > t0 + 0.5)
+        })
+    }
+}
+
+#[test]
+fn a_closed_loop_profile_sees_each_new_sample_and_steers_by_it() {
+    let calls = std::sync::Arc::default();
+    let profile = StopAtX {
+        stop_at: 0.01,
+        fail_after: f64::INFINITY,
+        calls: std::sync::Arc::clone(&calls),
+        stopped_at: None,
+    };
+    let mut rig = Rig::with_profile(&velocity_cfg(), &[], Some(30.0), Box::new(profile));
+    let report = rig.run_until_done(Duration::from_secs(4));
+    assert!(matches!(report.reason, StopReason::Completed), "{report:?}");
+    let calls = calls.lock().unwrap();
+    let (t_end, _) = calls.last().copied().unwrap();
+    assert!(
+        t_end < 2.0,
+        "finished by the profile long before the 30 s: {t_end}"
+    );
+    assert!(calls.len() as u64 >= report.cycles, "{} calls", calls.len());
+    assert_eq!(calls[0].1, None, "no sample before the first cycle");
+    for (t, seen) in calls.iter().skip(2) {
+        let seen = seen.expect("a sample after the first cycles");
+        assert!(
+            seen < *t && *t - seen < 0.02,
+            "call at {t} saw the sample of {seen}"
+        );
+    }
+    let x = rig.samples.last().unwrap().state.x.0;
+    assert!(
+        (0.01..0.015).contains(&x),
+        "stopped by its own feedback near 0.01 m: x = {x}"
+    );
+}
+
+#[test]
+fn a_failing_closed_loop_profile_stops_the_drives_safely() {
+    let profile = StopAtX {
+        stop_at: f64::INFINITY,
+        fail_after: 0.3,
+        calls: std::sync::Arc::default(),
+        stopped_at: None,
+    };
+    let mut rig = Rig::with_profile(&velocity_cfg(), &[], None, Box::new(profile));
+    let report = rig.run_until_done(Duration::from_secs(4));
+    assert_eq!(report.reason.kind(), "controller", "{report:?}");
+    assert_eq!(report.reason.to_string(), "controller: solver diverged");
+    rig.assert_safe_state(&report);
+}

@@ -1763,7 +1763,10 @@ mod tests {
         let mut simulated = VehicleEmulator::new(&cfg, Counting(0), &[]).unwrap();
         simulated.boot(Duration::ZERO, &mut out);
         simulated.poll(late, &mut out);
-        assert_eq!(simulated.plant.0, late.as_micros() as u64 / step.as_micros() as u64);
+        assert_eq!(
+            simulated.plant.0,
+            late.as_micros() as u64 / step.as_micros() as u64
+        );
         assert_eq!(simulated.skipped(), Duration::ZERO);
 
         let mut real_time = VehicleEmulator::new(&cfg, Counting(0), &[]).unwrap();
@@ -1771,10 +1774,17 @@ mod tests {
         real_time.boot(Duration::ZERO, &mut out);
         real_time.poll(Duration::from_millis(200), &mut out);
         let within = real_time.plant.0;
-        assert_eq!(within, 200_000 / step.as_micros() as u64, "200 ms is within the bound");
+        assert_eq!(
+            within,
+            200_000 / step.as_micros() as u64,
+            "200 ms is within the bound"
+        );
         assert_eq!(real_time.skipped(), Duration::ZERO);
         real_time.poll(late, &mut out);
         assert_eq!(real_time.plant.0, within + 1, "one step after the skip");
-        assert_eq!(real_time.skipped(), late - step - Duration::from_millis(200));
+        assert_eq!(
+            real_time.skipped(),
+            late - step - Duration::from_millis(200)
+        );
     }
 }

@@ -84,6 +84,22 @@ pub trait DriveProfile: Send {
     fn mode(&self) -> CommandMode;
     /// The command at `t`.
     fn setpoint(&mut self, t: Seconds) -> TrackCommand;
+    /// The command at `t` in closed loop: `last` is the newest recorded sample (`None`
+    /// before the first one; a cycle whose feedback was missed leaves the one before).
+    /// The gateway calls this, not [`DriveProfile::setpoint`], once per cycle; the default
+    /// ignores `last`. A trajectory-tracking controller overrides it; an `Err` (a solver
+    /// failure, an overrun of its control period) stops the vehicle safely with
+    /// [`StopReason::Controller`].
+    fn command(&mut self, t: Seconds, last: Option<&Sample>) -> Result<TrackCommand, String> {
+        let _ = last;
+        Ok(self.setpoint(t))
+    }
+    /// True once the profile has nothing more to do (a controller at the end of its
+    /// path): the gateway then ends the run as [`StopReason::Completed`] before the
+    /// duration, with the usual stop sequence. The default never finishes.
+    fn is_finished(&self) -> bool {
+        false
+    }
 }
 
 impl<F: FnMut(Seconds) -> DriveForces + Send> DriveProfile for F {
@@ -115,7 +131,7 @@ impl DriveProfile for DriveProgram {
     }
 
     fn setpoint(&mut self, t: Seconds) -> TrackCommand {
-        self.command(t)
+        DriveProgram::command(self, t)
     }
 }
 
@@ -186,6 +202,9 @@ pub enum StopReason {
     BusOff,
     /// Start-up (boot, SDO configuration, enable) failed.
     SetupFailed(CanError),
+    /// The closed-loop profile (a trajectory-tracking controller) failed or overran
+    /// its control period ([`DriveProfile::command`]).
+    Controller(String),
     /// Any other error during the run (recording, malformed feedback, the bus).
     Error(String),
 }
@@ -193,7 +212,7 @@ pub enum StopReason {
 impl StopReason {
     /// A short machine-readable name: `completed`, `shutdown`, `heartbeat-lost`,
     /// `drive-fault`, `drive-disabled`, `drive-nmt`, `stale-feedback`, `bus-off`,
-    /// `setup-failed`, `error`.
+    /// `setup-failed`, `controller`, `error`.
     pub fn kind(&self) -> &'static str {
         match self {
             Self::Completed => "completed",
@@ -205,6 +224,7 @@ impl StopReason {
             Self::StaleFeedback { .. } => "stale-feedback",
             Self::BusOff => "bus-off",
             Self::SetupFailed(_) => "setup-failed",
+            Self::Controller(_) => "controller",
             Self::Error(_) => "error",
         }
     }
@@ -288,6 +308,7 @@ impl fmt::Display for StopReason {
             }
             Self::BusOff => write!(f, "CAN controller bus-off"),
             Self::SetupFailed(e) => write!(f, "start-up failed: {e}"),
+            Self::Controller(e) => write!(f, "controller: {e}"),
             Self::Error(e) => write!(f, "error: {e}"),
         }
     }
@@ -551,6 +572,8 @@ pub struct Gateway {
     restart_requested: bool,
     out: Vec<Frame>,
     out_samples: Vec<Sample>,
+    /// The newest sample, for a closed-loop profile ([`DriveProfile::command`]).
+    last_sample: Option<Sample>,
     report: Option<DriveReport>,
 }
 
@@ -625,6 +648,7 @@ impl Gateway {
             restart_requested: false,
             out: Vec::new(),
             out_samples: Vec::new(),
+            last_sample: None,
             report: None,
             cfg: cfg.clone(),
         };

@@ -131,13 +131,18 @@ impl Gateway {
     pub(super) fn run_cycle(&mut self, now: Duration) {
         let t = Seconds((now - self.run_start).as_secs_f64());
         self.emit_pending_sample();
-        if let Some(d) = self.duration
-            && t.0 >= d.0 - 1e-9
-        {
+        if self.profile.is_finished() || self.duration.is_some_and(|d| t.0 >= d.0 - 1e-9) {
             self.stop(now, StopReason::Completed);
             return;
         }
-        let (targets, clamped, sent) = match (self.mode, self.profile.setpoint(t)) {
+        let setpoint = match self.profile.command(t, self.last_sample.as_ref()) {
+            Ok(c) => c,
+            Err(e) => {
+                self.stop(now, StopReason::Controller(e));
+                return;
+            }
+        };
+        let (targets, clamped, sent) = match (self.mode, setpoint) {
             (CommandMode::Torque, TrackCommand::Forces(raw)) => self.torque_targets(raw),
             (CommandMode::Velocity, TrackCommand::BeltSpeeds(raw)) => self.velocity_targets(raw),
             (mode, sp) => {
@@ -315,12 +320,14 @@ impl Gateway {
         self.estimate = state;
         self.last_estimate_t = Some(t);
         self.counts.samples += 1;
-        self.out_samples.push(Sample {
+        let sample = Sample {
             t,
             state,
             drive,
             tracks: Some(TrackPair { left, right }),
             command: Some(sent),
-        });
+        };
+        self.last_sample = Some(sample);
+        self.out_samples.push(sample);
     }
 }
