@@ -16,12 +16,12 @@
 use std::time::Instant;
 
 use dslv_types::{CommandMode, Trajectory, VehicleState};
-use nalgebra::{DMatrix, DVector};
+use nalgebra::{DMatrix, DVector, SMatrix};
 use serde::{Deserialize, Serialize};
 
 use crate::SvrError;
 use crate::features::{FeatureChoice, FeatureSet};
-use crate::model::{ModelKind, OneStepModel};
+use crate::model::{Linearisation, ModelKind, OneStepModel};
 use crate::motion::{DataFingerprint, fingerprints};
 use crate::pipeline;
 
@@ -280,6 +280,48 @@ impl OneStepModel for IcrModel {
             w,
         ])
     }
+
+    /// Closed form of [`predict_next`](OneStepModel::predict_next)'s derivatives: the
+    /// next state depends on the current one through the pose and θ only.
+    fn linearise(&self, state: &VehicleState, drive: [f64; 2]) -> Linearisation {
+        let dt = self.sample_interval_s;
+        let [vx, vy, w] = self.kinematic_velocity(drive);
+        let [dx, dy] = self.drift_mps;
+        let g = self.effective_gauge_m();
+        // ∂(vx, vy, ω)/∂(V_l, V_r).
+        let dw = [-1.0 / g, 1.0 / g];
+        let dvx = [-self.y_right_m / g, self.y_left_m / g];
+        let dvy = [-self.x_icr_m * dw[0], -self.x_icr_m * dw[1]];
+        let th = state.theta.0;
+        let (sm, cm) = (th + 0.5 * w * dt).sin_cos();
+        let (s1, c1) = (th + w * dt).sin_cos();
+        let dx_dth = (-vx * sm - vy * cm) * dt;
+        let dy_dth = (vx * cm - vy * sm) * dt;
+        let dvx_dth = -s1 * dx + c1 * dy;
+        let dvy_dth = -c1 * dx - s1 * dy;
+        let mut a = SMatrix::<f64, 6, 6>::zeros();
+        a[(0, 0)] = 1.0;
+        a[(1, 1)] = 1.0;
+        a[(0, 2)] = dx_dth;
+        a[(1, 2)] = dy_dth;
+        a[(2, 2)] = 1.0;
+        a[(3, 2)] = dvx_dth;
+        a[(4, 2)] = dvy_dth;
+        let mut b = SMatrix::<f64, 6, 2>::zeros();
+        for j in 0..2 {
+            b[(0, j)] = (dvx[j] * cm - dvy[j] * sm) * dt + dx_dth * 0.5 * dt * dw[j];
+            b[(1, j)] = (dvx[j] * sm + dvy[j] * cm) * dt + dy_dth * 0.5 * dt * dw[j];
+            b[(2, j)] = dt * dw[j];
+            b[(3, j)] = dvx[j] + dvx_dth * dt * dw[j];
+            b[(4, j)] = dvy[j] + dvy_dth * dt * dw[j];
+            b[(5, j)] = dw[j];
+        }
+        Linearisation {
+            next: self.predict_next(state, drive),
+            state: a,
+            drive: b,
+        }
+    }
 }
 
 /// A linear one-step model of the learner's features: each of the six targets of the
@@ -408,6 +450,16 @@ impl OneStepModel for ArxModel {
             x.iter().zip(w).map(|(a, b)| a * b).sum::<f64>() + w[x.len()]
         });
         self.features.next_state(state, targets)
+    }
+
+    /// Closed form: the targets are affine in the inputs, so their derivatives are the
+    /// coefficients, chained through the feature map and the increments' rotation.
+    fn linearise(&self, state: &VehicleState, drive: [f64; 2]) -> Linearisation {
+        let x = self.features.inputs(state, drive);
+        let d = x.len();
+        let targets: [f64; 6] = std::array::from_fn(|j| pipeline::linear_eval(&self.coefficients[j], &x));
+        let dtargets: [Vec<f64>; 6] = std::array::from_fn(|j| self.coefficients[j][..d].to_vec());
+        self.features.chain(state, targets, &dtargets)
     }
 }
 

@@ -14,7 +14,10 @@
 //!   default, picks it for speed-commanded data.
 
 use dslv_types::{CommandMode, Sample, TrackCommand, Trajectory, VehicleState};
+use nalgebra::SMatrix;
 use serde::{Deserialize, Serialize};
+
+use crate::model::Linearisation;
 
 /// Inputs and targets of the six one-step models.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
@@ -151,6 +154,89 @@ impl FeatureSet {
                     a[5] + dom,
                 ])
             }
+        }
+    }
+}
+
+impl FeatureSet {
+    /// ∂(raw inputs)/∂(state, drive) at `state`: one row per input of
+    /// [`FeatureSet::inputs`], columns x, y, θ, vx, vy, ω, then the drive's left and right.
+    pub(crate) fn input_jacobian(self, state: &VehicleState) -> Vec<[f64; 8]> {
+        let unit = |c: usize| {
+            let mut r = [0.0; 8];
+            r[c] = 1.0;
+            r
+        };
+        match self {
+            Self::Paper => vec![
+                unit(0),
+                unit(1),
+                unit(2),
+                unit(3),
+                unit(4),
+                unit(5),
+                unit(7),
+                unit(6),
+            ],
+            Self::Forces | Self::Commands => {
+                let (sin, cos) = state.theta.0.sin_cos();
+                let mut dcos = [0.0; 8];
+                dcos[2] = -sin;
+                let mut dsin = [0.0; 8];
+                dsin[2] = cos;
+                vec![dcos, dsin, unit(3), unit(4), unit(5), unit(6), unit(7)]
+            }
+        }
+    }
+
+    /// The one-step map linearised by the chain rule, given the six predicted raw
+    /// `targets` at `(now, drive)` and their derivatives w.r.t. the raw inputs
+    /// (`dtargets[j][i]` = ∂target_j/∂input_i, inputs as [`FeatureSet::inputs`] orders
+    /// them).
+    pub(crate) fn chain(
+        self,
+        now: &VehicleState,
+        targets: [f64; 6],
+        dtargets: &[Vec<f64>; 6],
+    ) -> Linearisation {
+        let jin = self.input_jacobian(now);
+        // ∂targets/∂(state, drive), 6 × 8.
+        let mut dt = SMatrix::<f64, 6, 8>::zeros();
+        for j in 0..6 {
+            for (i, row) in jin.iter().enumerate() {
+                let g = dtargets[j].get(i).copied().unwrap_or(0.0);
+                if g != 0.0 {
+                    for c in 0..8 {
+                        dt[(j, c)] += g * row[c];
+                    }
+                }
+            }
+        }
+        let next = self.next_state(now, targets);
+        let full = match self {
+            Self::Paper => dt,
+            Self::Forces | Self::Commands => {
+                let (sin, cos) = now.theta.0.sin_cos();
+                let [dxb, dyb, ..] = targets;
+                // next = now + R(θ)·(dxb, dyb) for the pose, now + increment otherwise.
+                let mut rot = SMatrix::<f64, 6, 6>::identity();
+                rot[(0, 0)] = cos;
+                rot[(0, 1)] = -sin;
+                rot[(1, 0)] = sin;
+                rot[(1, 1)] = cos;
+                let mut direct = SMatrix::<f64, 6, 8>::zeros();
+                for k in 0..6 {
+                    direct[(k, k)] = 1.0;
+                }
+                direct[(0, 2)] += -sin * dxb - cos * dyb;
+                direct[(1, 2)] += cos * dxb - sin * dyb;
+                direct + rot * dt
+            }
+        };
+        Linearisation {
+            next,
+            state: full.fixed_view::<6, 6>(0, 0).into_owned(),
+            drive: full.fixed_view::<6, 2>(0, 6).into_owned(),
         }
     }
 }

@@ -54,7 +54,7 @@ pub use features::{FeatureChoice, FeatureSet};
 pub use fitness::{FitnessMode, Hyperparameters, SearchBox, SearchMethod, SearchSpace};
 pub use kernel::{DEFAULT_CACHE_MB, Kernel, SquaredDistances};
 pub use model::{
-    AnyModel, MODEL_FORMAT, MODEL_FORMAT_VERSION, ModelKind, OLDEST_READABLE_MODEL_VERSION,
+    AnyModel, Linearisation, MODEL_FORMAT, MODEL_FORMAT_VERSION, ModelKind, OLDEST_READABLE_MODEL_VERSION,
     OneStepModel,
 };
 pub use motion::{

@@ -9,6 +9,7 @@
 use std::path::Path;
 
 use dslv_types::{CommandMode, Trajectory, TypesError, VehicleState};
+use nalgebra::SMatrix;
 use serde::{Deserialize, Serialize};
 
 use crate::SvrError;
@@ -60,6 +61,76 @@ impl std::fmt::Display for ModelKind {
     }
 }
 
+/// A one-step model linearised about a state and a drive: the predicted next state and
+/// its Jacobians, states ordered as [`VehicleState::to_array`] (x, y, θ, vx, vy, ω) and
+/// drives as `[left, right]`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Linearisation {
+    /// The next state, as [`OneStepModel::predict_next`] gives it.
+    pub next: VehicleState,
+    /// ∂next/∂state (6 × 6).
+    pub state: SMatrix<f64, 6, 6>,
+    /// ∂next/∂drive (6 × 2), per unit of the drive input (m/s or N).
+    pub drive: SMatrix<f64, 6, 2>,
+}
+
+/// Relative step of the central differences of [`Linearisation::by_finite_differences`].
+const FD_STEP: f64 = 1e-6;
+
+impl Linearisation {
+    /// Linearises any model by central finite differences of
+    /// [`OneStepModel::predict_next`]: step h = 10⁻⁶·max(1, |v|) per variable v. Costs 17
+    /// predictions; the models of this crate override [`OneStepModel::linearise`] with
+    /// closed forms.
+    pub fn by_finite_differences<M: OneStepModel + ?Sized>(
+        model: &M,
+        state: &VehicleState,
+        drive: [f64; 2],
+    ) -> Self {
+        let next = model.predict_next(state, drive);
+        let x0 = state.to_array();
+        let mut a = SMatrix::<f64, 6, 6>::zeros();
+        let mut b = SMatrix::<f64, 6, 2>::zeros();
+        let column = |plus: VehicleState, minus: VehicleState, h: f64| {
+            let (p, m) = (plus.to_array(), minus.to_array());
+            std::array::from_fn::<f64, 6, _>(|k| (p[k] - m[k]) / (2.0 * h))
+        };
+        for c in 0..6 {
+            let h = FD_STEP * x0[c].abs().max(1.0);
+            let (mut xp, mut xm) = (x0, x0);
+            xp[c] += h;
+            xm[c] -= h;
+            let col = column(
+                model.predict_next(&VehicleState::from_array(xp), drive),
+                model.predict_next(&VehicleState::from_array(xm), drive),
+                h,
+            );
+            for (k, v) in col.iter().enumerate() {
+                a[(k, c)] = *v;
+            }
+        }
+        for c in 0..2 {
+            let h = FD_STEP * drive[c].abs().max(1.0);
+            let (mut up, mut um) = (drive, drive);
+            up[c] += h;
+            um[c] -= h;
+            let col = column(
+                model.predict_next(state, up),
+                model.predict_next(state, um),
+                h,
+            );
+            for (k, v) in col.iter().enumerate() {
+                b[(k, c)] = *v;
+            }
+        }
+        Self {
+            next,
+            state: a,
+            drive: b,
+        }
+    }
+}
+
 /// A model that predicts the vehicle state one sampling interval ahead from the current
 /// state and the two tracks' drive inputs.
 pub trait OneStepModel: Send + Sync {
@@ -83,6 +154,14 @@ pub trait OneStepModel: Send + Sync {
 
     /// The state one step after `state` under the drive inputs `drive` = `[left, right]`.
     fn predict_next(&self, state: &VehicleState, drive: [f64; 2]) -> VehicleState;
+
+    /// The next state and its Jacobians w.r.t. the state and the drive at
+    /// `(state, drive)`. The default differentiates [`predict_next`](Self::predict_next)
+    /// numerically ([`Linearisation::by_finite_differences`]); the crate's models
+    /// override it with closed forms.
+    fn linearise(&self, state: &VehicleState, drive: [f64; 2]) -> Linearisation {
+        Linearisation::by_finite_differences(self, state, drive)
+    }
 
     /// Free run (recursive prediction): from `initial`, one state per drive input, each
     /// predicted from the previous prediction. `drives[k]` acts during step k.
@@ -313,6 +392,104 @@ mod tests {
         // A v1 header is accepted; the missing model then makes it corrupt, not foreign.
         let e = AnyModel::from_bytes(&v1, "m").expect_err("no model");
         assert!(matches!(e, SvrError::ModelDecode { .. }), "{e}");
+    }
+
+    /// Contract: every model's closed-form Jacobians agree with central finite
+    /// differences of its own `predict_next`.
+    mod jacobians {
+        use super::*;
+        use crate::baseline::ArxModel;
+        use crate::features::FeatureChoice;
+        use crate::motion::tests::{runs, tiny_config};
+        use proptest::prelude::*;
+        use std::sync::OnceLock;
+
+        /// Agreement, relative to max(1, |entry|).
+        const JACOBIAN_TOL: f64 = 1e-5;
+
+        fn svr() -> &'static MotionModel {
+            static M: OnceLock<MotionModel> = OnceLock::new();
+            M.get_or_init(|| {
+                MotionModel::train(&runs(), &tiny_config(), &mut |_| {})
+                    .expect("train")
+                    .0
+            })
+        }
+
+        fn arx() -> &'static ArxModel {
+            static M: OnceLock<ArxModel> = OnceLock::new();
+            M.get_or_init(|| {
+                ArxModel::fit(&runs(), FeatureChoice::Forces, 0.7)
+                    .expect("fit")
+                    .0
+            })
+        }
+
+        fn icr() -> IcrModel {
+            let mut m = IcrModel::nominal(1.3, 0.1);
+            m.y_left_m = 0.8;
+            m.y_right_m = -0.7;
+            m.x_icr_m = 0.06;
+            m.drift_mps = [0.02, -0.03];
+            m
+        }
+
+        fn agree(m: &dyn OneStepModel, s: &VehicleState, u: [f64; 2]) -> Result<(), String> {
+            let exact = m.linearise(s, u);
+            let fd = Linearisation::by_finite_differences(m, s, u);
+            if exact.next != m.predict_next(s, u) {
+                return Err("next state differs from predict_next".into());
+            }
+            let close = |a: f64, b: f64| (a - b).abs() <= JACOBIAN_TOL * a.abs().max(1.0);
+            for (a, b) in exact.state.iter().zip(fd.state.iter()) {
+                if !close(*a, *b) {
+                    return Err(format!("state Jacobian {} vs {}", exact.state, fd.state));
+                }
+            }
+            for (a, b) in exact.drive.iter().zip(fd.drive.iter()) {
+                if !close(*a, *b) {
+                    return Err(format!("drive Jacobian {} vs {}", exact.drive, fd.drive));
+                }
+            }
+            Ok(())
+        }
+
+        fn state() -> impl Strategy<Value = VehicleState> {
+            (
+                -20.0f64..20.0,
+                -20.0f64..20.0,
+                -7.0f64..7.0,
+                -0.5f64..0.8,
+                -0.1f64..0.1,
+                -0.3f64..0.3,
+            )
+                .prop_map(|(x, y, t, vx, vy, w)| VehicleState::from_array([x, y, t, vx, vy, w]))
+        }
+
+        proptest! {
+            #![proptest_config(ProptestConfig::with_cases(48))]
+
+            #[test]
+            fn icr_jacobian_matches_finite_differences(
+                s in state(), l in -0.45f64..0.45, r in -0.45f64..0.45,
+            ) {
+                agree(&icr(), &s, [l, r]).map_err(TestCaseError::fail)?;
+            }
+
+            #[test]
+            fn arx_jacobian_matches_finite_differences(
+                s in state(), l in 0.0f64..120.0, r in 0.0f64..120.0,
+            ) {
+                agree(arx(), &s, [l, r]).map_err(TestCaseError::fail)?;
+            }
+
+            #[test]
+            fn svr_jacobian_matches_finite_differences(
+                s in state(), l in 0.0f64..120.0, r in 0.0f64..120.0,
+            ) {
+                agree(svr(), &s, [l, r]).map_err(TestCaseError::fail)?;
+            }
+        }
     }
 
     #[test]

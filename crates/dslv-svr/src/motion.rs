@@ -13,7 +13,7 @@ use crate::features::{FeatureChoice, FeatureSet};
 use crate::fitness::{
     FitnessMode, FoldData, Hyperparameters, SearchBox, SearchMethod, SvrObjective, Work,
 };
-use crate::model::{AnyModel, ModelKind, OneStepModel};
+use crate::model::{AnyModel, Linearisation, ModelKind, OneStepModel};
 use crate::pipeline::{self, MinMaxScaler, Scaling};
 use crate::pso::{PsoConfig, Swarm};
 use crate::{SquaredDistances, SvrError, SvrModel, SvrParams, fit_precomputed};
@@ -730,6 +730,35 @@ impl OneStepModel for MotionModel {
     }
     fn predict_next(&self, state: &VehicleState, drive: [f64; 2]) -> VehicleState {
         MotionModel::predict_next(self, state, drive)
+    }
+
+    /// Closed form: each SVR's RBF gradient in scaled units, chained through the input
+    /// scaling (1/range per column, 0 for a constant one), the target unscaling (×range),
+    /// plus the linear prior's coefficients, then through the feature map and the
+    /// increments' rotation into the ground frame ([`FeatureSet::next_state`]).
+    fn linearise(&self, state: &VehicleState, drive: [f64; 2]) -> Linearisation {
+        let raw = self.features.inputs(state, drive);
+        let x = self.input_scaler.scale_row(&raw);
+        let d = raw.len();
+        let inv_range: Vec<f64> = (0..d)
+            .map(|i| {
+                let r = self.input_scaler.max()[i] - self.input_scaler.min()[i];
+                if r > 0.0 { 1.0 / r } else { 0.0 }
+            })
+            .collect();
+        let mut grad = vec![0.0; d];
+        let mut targets = [0.0; 6];
+        let dtargets: [Vec<f64>; 6] = std::array::from_fn(|j| {
+            let f = self.states[j].svr.predict_with_gradient(&x, &mut grad);
+            let out_range = self.target_scaler.max()[j] - self.target_scaler.min()[j];
+            let prior = self.linear.as_ref().map(|l| &l[j]);
+            targets[j] = prior.map_or(0.0, |w| pipeline::linear_eval(w, &raw))
+                + self.target_scaler.unscale(j, f);
+            (0..d)
+                .map(|i| prior.map_or(0.0, |w| w[i]) + out_range * grad[i] * inv_range[i])
+                .collect()
+        });
+        self.features.chain(state, targets, &dtargets)
     }
 }
 

@@ -430,6 +430,46 @@ impl SvrModel {
         sum - self.rho
     }
 
+    /// f(x) as [`predict`](Self::predict) gives it, and its gradient ∂f/∂x written into
+    /// `gradient` (one value per feature).
+    ///
+    /// RBF: ∂/∂x exp(−γ‖x − s‖²) = −2γ(x − s)·exp(−γ‖x − s‖²), summed with the dual
+    /// coefficients; linear: Σ coef_i s_i.
+    ///
+    /// Returns NaN (and leaves `gradient` untouched) when `x` or `gradient` does not have
+    /// [`n_features`](Self::n_features) values.
+    pub fn predict_with_gradient(&self, x: &[f64], gradient: &mut [f64]) -> f64 {
+        let d = self.n_features;
+        if x.len() != d || gradient.len() != d {
+            return f64::NAN;
+        }
+        gradient.fill(0.0);
+        let mut sum = 0.0;
+        match self.kernel {
+            Kernel::Rbf => {
+                let g2 = -2.0 * self.gamma;
+                for (sv, c) in self.support.chunks_exact(d).zip(&self.coef) {
+                    let k = kernel::exp_nonpositive(-self.gamma * kernel::squared_distance(sv, x));
+                    let ck = c * k;
+                    sum += ck;
+                    let w = g2 * ck;
+                    for ((g, xi), si) in gradient.iter_mut().zip(x).zip(sv) {
+                        *g += w * (xi - si);
+                    }
+                }
+            }
+            Kernel::Linear => {
+                for (sv, c) in self.support.chunks_exact(d).zip(&self.coef) {
+                    sum += c * kernel::dot(sv, x);
+                    for (g, si) in gradient.iter_mut().zip(sv) {
+                        *g += c * si;
+                    }
+                }
+            }
+        }
+        sum - self.rho
+    }
+
     /// [`predict`](Self::predict) with a check of the dimension.
     ///
     /// # Errors
