@@ -190,8 +190,16 @@ mod tests {
     #[test]
     fn json_has_exactly_the_documented_fields() {
         let mut r = MetricsRecorder::new("mpc", "line", 20.0);
-        r.record(0.0, &step(0.1, false, 1.0), Some([(100.0, 0.3), (-50.0, 0.2)]));
-        r.record(1.0, &step(-0.3, true, 3.0), Some([(100.0, 0.3), (-50.0, 0.2)]));
+        r.record(
+            0.0,
+            &step(0.1, false, 1.0),
+            Some([(100.0, 0.3), (-50.0, 0.2)]),
+        );
+        r.record(
+            1.0,
+            &step(-0.3, true, 3.0),
+            Some([(100.0, 0.3), (-50.0, 0.2)]),
+        );
         let m = r.finish();
         let v: serde_json::Value = serde_json::to_value(&m).expect("json");
         let mut keys: Vec<&str> = v

@@ -50,8 +50,7 @@ impl InputLimits {
 
     fn validate(&self) -> Result<(), ControlError> {
         for j in 0..2 {
-            if !(self.min[j].is_finite() && self.max[j].is_finite() && self.min[j] < self.max[j])
-            {
+            if !(self.min[j].is_finite() && self.max[j].is_finite() && self.min[j] < self.max[j]) {
                 return Err(ControlError::InvalidOption {
                     field: "limits",
                     reason: format!(
@@ -290,18 +289,18 @@ impl<'m> Mpc<'m> {
         let mode = commandable_mode(model)?;
         options.validate()?;
         let dt = model.sample_interval_s();
-        positive("the model's sample interval", dt).map_err(|_| {
-            ControlError::InvalidOption {
-                field: "model",
-                reason: format!("sample interval {dt} s is not > 0"),
-            }
+        positive("the model's sample interval", dt).map_err(|_| ControlError::InvalidOption {
+            field: "model",
+            reason: format!("sample interval {dt} s is not > 0"),
         })?;
         let steps = ((options.horizon_s / dt).round() as usize).max(1);
         let blocks: Vec<(usize, usize)> = (0..steps)
             .step_by(options.block_steps)
             .map(|k| (k, options.block_steps.min(steps - k)))
             .collect();
-        let limits = options.limits.unwrap_or_else(|| InputLimits::for_mode(mode));
+        let limits = options
+            .limits
+            .unwrap_or_else(|| InputLimits::for_mode(mode));
         let scale = [0, 1].map(|j| limits.min[j].abs().max(limits.max[j].abs()));
         let progress = Progress::new(options.search_window_m, options.goal_tolerance_m);
         Ok(Self {
@@ -366,10 +365,7 @@ impl<'m> Mpc<'m> {
             return;
         }
         let span = n as f64 * self.dt;
-        let seen = [
-            (measured.x.0 - s.x.0) / span,
-            (measured.y.0 - s.y.0) / span,
-        ];
+        let seen = [(measured.x.0 - s.x.0) / span, (measured.y.0 - s.y.0) / span];
         let a = 1.0 - (-elapsed / self.options.disturbance.time_constant_s).exp();
         let mut d = [0, 1].map(|j| self.disturbance[j] + a * (seen[j] - self.disturbance[j]));
         let m = d[0].hypot(d[1]);
@@ -554,8 +550,7 @@ impl<'m> Mpc<'m> {
         let nz = 2 * plan.len();
         while iterations < self.options.max_iterations {
             let elapsed = started.elapsed().as_secs_f64();
-            if iterations > 0 && elapsed * (iterations as f64 + 1.0) / iterations as f64 > budget
-            {
+            if iterations > 0 && elapsed * (iterations as f64 + 1.0) / iterations as f64 > budget {
                 break;
             }
             iterations += 1;

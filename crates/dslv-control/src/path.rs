@@ -66,11 +66,7 @@ impl Path {
     /// Errors: [`PathError::TooFewPoints`], [`PathError::InvalidValue`] for a non-finite
     /// coordinate or a speed that is not > 0, [`PathError::DuplicatePoint`] (line = index
     /// + 1).
-    pub fn from_points(
-        name: &str,
-        points: &[[f64; 2]],
-        speeds: &[f64],
-    ) -> Result<Self, PathError> {
+    pub fn from_points(name: &str, points: &[[f64; 2]], speeds: &[f64]) -> Result<Self, PathError> {
         if points.len() < 2 {
             return Err(PathError::TooFewPoints {
                 origin: name.to_string(),
@@ -154,7 +150,11 @@ impl Path {
                 let r = SPACING_M / 2.0;
                 for leg in 0..4 {
                     let y = leg as f64 * SPACING_M;
-                    let (x_end, dir) = if leg % 2 == 0 { (LEG_M, 1.0) } else { (0.0, -1.0) };
+                    let (x_end, dir) = if leg % 2 == 0 {
+                        (LEG_M, 1.0)
+                    } else {
+                        (0.0, -1.0)
+                    };
                     straight(&mut pts, [x_end, y]);
                     if leg < 3 {
                         // Half circle about (x_end, y + r): left turn after an eastward leg,
@@ -232,7 +232,10 @@ impl Path {
         let (Some(cx), Some(cy)) = (cols[0], cols[1]) else {
             return Err(PathError::Header {
                 path: path.to_path_buf(),
-                reason: format!("missing x_m or y_m in {:?}", header.iter().collect::<Vec<_>>()),
+                reason: format!(
+                    "missing x_m or y_m in {:?}",
+                    header.iter().collect::<Vec<_>>()
+                ),
             });
         };
         let mut pts: Vec<[f64; 2]> = Vec::new();
@@ -349,7 +352,11 @@ impl Path {
 
     /// The point at arc length `s` \[m\], clamped to \[0, length\]; speed interpolated.
     pub fn at(&self, s: f64) -> PathPoint {
-        let s = if s.is_nan() { 0.0 } else { s.clamp(0.0, self.length()) };
+        let s = if s.is_nan() {
+            0.0
+        } else {
+            s.clamp(0.0, self.length())
+        };
         let i = self.segment_at(s);
         self.on_segment(i, s)
     }
@@ -417,7 +424,10 @@ fn straight(pts: &mut Vec<[f64; 2]>, to: [f64; 2]) {
     let n = ((len / SAMPLE_SPACING_M).ceil() as usize).max(1);
     for k in 1..=n {
         let u = k as f64 / n as f64;
-        pts.push([from[0] + u * (to[0] - from[0]), from[1] + u * (to[1] - from[1])]);
+        pts.push([
+            from[0] + u * (to[0] - from[0]),
+            from[1] + u * (to[1] - from[1]),
+        ]);
     }
 }
 
@@ -470,7 +480,10 @@ mod tests {
     #[test]
     fn builtin_end_points_are_where_the_geometry_says() {
         let e = Path::builtin("survey", 0.3).expect("survey").end();
-        assert!(e.x.abs() < GEOMETRY_TOL_M && (e.y - 9.0).abs() < GEOMETRY_TOL_M, "{e:?}");
+        assert!(
+            e.x.abs() < GEOMETRY_TOL_M && (e.y - 9.0).abs() < GEOMETRY_TOL_M,
+            "{e:?}"
+        );
         let c = Path::builtin("circle", 0.3).expect("circle");
         let top = c.at(5.0 * PI);
         assert!(top.x.abs() < 1e-2 && (top.y - 10.0).abs() < 1e-3, "{top:?}");
@@ -509,8 +522,9 @@ mod tests {
         // on leg 2, not the first leg's s = 10.
         let leg2 = 20.0 + PI * 1.5 + 10.0;
         let q = p.project(&pose(10.0, 1.6, PI), leg2 - 0.5, 5.0);
-        assert!((q.point.s - leg2).abs() < 1e-6, "{q:?}");
-        assert!((q.cross_track + 1.4).abs() < 1e-6, "{q:?}");
+        assert!((q.point.s - leg2).abs() < ARC_LENGTH_TOL_M, "{q:?}");
+        // Heading west, south of the leg is its left.
+        assert!((q.cross_track - 1.4).abs() < 1e-6, "{q:?}");
         // The circle's end does not capture a pose at its start.
         let c = Path::builtin("circle", 0.3).expect("circle");
         assert!(c.project(&pose(0.0, 0.0, 0.0), 0.0, 5.0).point.s < 0.1);

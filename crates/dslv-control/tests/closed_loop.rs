@@ -62,23 +62,257 @@ fn steady(ct: &[f64]) -> f64 {
     half.iter().map(|v| v.abs()).sum::<f64>() / half.len().max(1) as f64
 }
 
-#[test]
-fn report_numbers() {
-    let start = VehicleState::default();
-    for name in ["line", "square", "survey", "circle"] {
-        for (label, plant) in [
-            ("nominal", nominal()),
-            ("slip+current", slipping_in_current([0.0, 0.04])),
-        ] {
-            let model = nominal();
-            let r = track_on_model(&mut pursuit(name), &plant, &start, TIMEOUT_S).expect("pp");
-            println!("{label} {}", r.metrics);
-            let r = track_on_model(&mut mpc(&model, name, true), &plant, &start, TIMEOUT_S)
-                .expect("mpc");
-            println!("{label} {}", r.metrics);
-            let r = track_on_model(&mut mpc(&model, name, false), &plant, &start, TIMEOUT_S)
-                .expect("mpc");
-            println!("{label} no-estimate {} steady {:.3}", r.metrics, steady(&r.cross_track_m));
+/// Belt-speed excitation of `plant`: random levels in [−0.2, 0.45] m/s held 2–4 s, from
+/// a fixed linear congruential sequence (reproducible without a rand dependency).
+fn excitation(plant: &IcrModel, n: usize) -> Trajectory {
+    let mut seed: u64 = 0x2545_f491_4f6c_dd1d;
+    let mut next = || {
+        seed = seed
+            .wrapping_mul(6_364_136_223_846_793_005)
+            .wrapping_add(1_442_695_040_888_963_407);
+        (seed >> 11) as f64 / (1u64 << 53) as f64
+    };
+    let mut s = VehicleState::default();
+    let mut samples = Vec::with_capacity(n);
+    let (mut u, mut hold) = ([0.0, 0.0], 0usize);
+    for k in 0..n {
+        if hold == 0 {
+            u = [-0.2 + 0.65 * next(), -0.2 + 0.65 * next()];
+            hold = 20 + (next() * 20.0) as usize;
         }
+        hold -= 1;
+        samples.push(Sample {
+            t: Seconds(k as f64 * DT),
+            state: s,
+            drive: DriveForces::default(),
+            tracks: None,
+            command: Some(TrackCommand::BeltSpeeds(BeltSpeeds {
+                left: MetresPerSecond(u[0]),
+                right: MetresPerSecond(u[1]),
+            })),
+        });
+        s = plant.predict_next(&s, u);
     }
+    let mut meta = TrajectoryMeta::new(Source::Simulation, "excitation");
+    meta.sample_interval = Some(Seconds(DT));
+    Trajectory { meta, samples }
+}
+
+/// Pure pursuit and MPC on the model they assume: both finish the survey; MPC, which
+/// sees the turns coming, stays closer.
+#[test]
+fn both_controllers_finish_the_survey_on_the_nominal_plant() {
+    let start = VehicleState::default();
+    let model = nominal();
+    let pp = track_on_model(&mut pursuit("survey"), &model, &start, TIMEOUT_S).expect("pp");
+    let mp =
+        track_on_model(&mut mpc(&model, "survey", true), &model, &start, TIMEOUT_S).expect("mpc");
+    assert!(pp.metrics.completed && mp.metrics.completed);
+    assert!(pp.metrics.cross_track_rms_m < 0.05, "{}", pp.metrics);
+    assert!(mp.metrics.cross_track_rms_m < 0.01, "{}", mp.metrics);
+    assert!(mp.metrics.cross_track_max_m < 0.05, "{}", mp.metrics);
+}
+
+/// The targets set for the simulator, on a pure-Rust stand-in: the vehicle slips in turns
+/// (effective gauge 1.7 m, the model says 1.3 m) in a cross current, and MPC on the
+/// nominal model keeps the survey's cross-track RMS ≤ 0.10 m, max ≤ 0.30 m and at most
+/// half of pure pursuit's.
+#[test]
+fn mpc_holds_the_survey_targets_on_a_slipping_vehicle_in_a_current() {
+    let start = VehicleState::default();
+    let model = nominal();
+    let plant = slipping_in_current([0.0, 0.04]);
+    let pp = track_on_model(&mut pursuit("survey"), &plant, &start, TIMEOUT_S).expect("pp");
+    let mp =
+        track_on_model(&mut mpc(&model, "survey", true), &plant, &start, TIMEOUT_S).expect("mpc");
+    assert!(pp.metrics.completed && mp.metrics.completed);
+    let m = &mp.metrics;
+    assert!(m.cross_track_rms_m <= 0.10, "{m}");
+    assert!(m.cross_track_max_m <= 0.30, "{m}");
+    assert!(
+        m.cross_track_rms_m <= 0.5 * pp.metrics.cross_track_rms_m,
+        "{m}\n{}",
+        pp.metrics
+    );
+}
+
+/// Offset-free: in a cross current the model does not know, the disturbance estimate
+/// converges to the current and removes the steady cross-track error that remains
+/// without it.
+#[test]
+fn the_disturbance_estimate_removes_the_steady_cross_track_error() {
+    let start = VehicleState::default();
+    let model = nominal();
+    let mut plant = nominal();
+    plant.drift_mps = [0.0, 0.05];
+    let mut on = mpc(&model, "line", true);
+    let with = track_on_model(&mut on, &plant, &start, TIMEOUT_S).expect("on");
+    let without =
+        track_on_model(&mut mpc(&model, "line", false), &plant, &start, TIMEOUT_S).expect("off");
+    let (a, b) = (steady(&with.cross_track_m), steady(&without.cross_track_m));
+    assert!(a < 0.01, "steady error with the estimate {a:.4} m");
+    assert!(b > 0.04, "steady error without the estimate {b:.4} m");
+    let d = on.disturbance();
+    assert!(d[0].abs() < 0.01 && (d[1] - 0.05).abs() < 0.01, "{d:?}");
+}
+
+/// MPC runs on every kind of model with command inputs: an ARX model and an SVR model
+/// identified from an excitation run of the plant track a line on it.
+#[test]
+fn mpc_tracks_with_arx_and_svr_models_identified_from_excitation() {
+    let plant = nominal();
+    let run = excitation(&plant, 1200);
+    let (arx, _) = ArxModel::fit(&[run.clone()], FeatureChoice::Commands, 0.7).expect("arx");
+    let mut config = dslv_svr::TrainConfig::quick();
+    config.features = FeatureChoice::Commands;
+    config.pso.population = 4;
+    config.pso.iterations = 2;
+    let (svr, _) = dslv_svr::MotionModel::train(&[run], &config, &mut |_| {}).expect("svr");
+    let start = VehicleState::default();
+    for model in [&arx as &dyn OneStepModel, &svr] {
+        let mut c = mpc(model, "circle", true);
+        let r = track_on_model(&mut c, &plant, &start, TIMEOUT_S).expect("track");
+        assert!(r.metrics.completed, "{:?}: {}", model.kind(), r.metrics);
+        assert!(
+            r.metrics.cross_track_rms_m < 0.1,
+            "{:?}: {}",
+            model.kind(),
+            r.metrics
+        );
+    }
+}
+
+/// Every command respects the box and the per-period rate limits.
+#[test]
+fn mpc_commands_respect_the_box_and_rate_limits() {
+    let model = nominal();
+    let plant = slipping_in_current([0.02, 0.04]);
+    let mut c = mpc(&model, "square", true);
+    let limits = *c.limits();
+    let mut state = VehicleState::default();
+    let mut prev = [0.0, 0.0];
+    for k in 0..3000 {
+        let step = c.command(k as f64 * DT, &state).expect("step");
+        for j in 0..2 {
+            let u = step.drive[j];
+            assert!(
+                u >= limits.min[j] - 1e-12 && u <= limits.max[j] + 1e-12,
+                "{u}"
+            );
+            assert!((u - prev[j]).abs() <= limits.max_change[j] + 1e-12 || step.done);
+        }
+        if step.done {
+            return;
+        }
+        prev = step.drive;
+        state = plant.predict_next(&state, step.drive);
+    }
+    panic!("the square was not finished");
+}
+
+/// A model of developed forces cannot be commanded: refused with the way out.
+#[test]
+fn a_forces_model_is_refused_with_the_training_hint() {
+    let mut run = excitation(&nominal(), 300);
+    for s in &mut run.samples {
+        s.drive = DriveForces {
+            left: dslv_types::Newtons(s.state.vx.0 * 100.0),
+            right: dslv_types::Newtons(s.state.omega.0 * 100.0 + 3.0),
+        };
+    }
+    let (arx, _) = ArxModel::fit(&[run], FeatureChoice::Forces, 0.7).expect("arx");
+    let e = Mpc::new(&arx, path("line"), MpcOptions::default()).expect_err("forces");
+    assert!(matches!(e, ControlError::NotACommandsModel { .. }), "{e}");
+    assert!(e.to_string().contains("features = \"commands\""), "{e}");
+}
+
+/// A non-finite measurement is an error, not a command.
+#[test]
+fn a_non_finite_measurement_is_an_error() {
+    let model = nominal();
+    let mut c = mpc(&model, "line", true);
+    let mut s = VehicleState::default();
+    s.theta.0 = f64::NAN;
+    assert!(matches!(
+        c.command(0.0, &s),
+        Err(ControlError::NonFiniteState { .. })
+    ));
+    let mut p = pursuit("line");
+    assert!(p.command(0.0, &s).is_err());
+}
+
+fn csv_file(text: &str) -> tempfile::NamedTempFile {
+    let mut f = tempfile::Builder::new()
+        .suffix(".csv")
+        .tempfile()
+        .expect("temp");
+    f.write_all(text.as_bytes()).expect("write");
+    f
+}
+
+#[test]
+fn waypoint_file_reads_points_and_optional_speeds() {
+    let f = csv_file("x_m,y_m,speed_mps\n0,0,0.2\n3,4,\n3,10,0.4\n");
+    let p = Path::from_csv(f.path(), 0.3).expect("path");
+    assert!((p.length() - 11.0).abs() < 1e-12);
+    assert!((p.at(5.0).speed - 0.3).abs() < 1e-12);
+    assert!((p.end().speed - 0.4).abs() < 1e-12);
+    let f = csv_file("y_m,x_m\n0,0\n1,0\n");
+    let p = Path::from_csv(f.path(), 0.3).expect("columns in any order");
+    assert!((p.end().heading - std::f64::consts::FRAC_PI_2).abs() < 1e-12);
+}
+
+#[test]
+fn waypoint_file_errors_name_file_and_line() {
+    let cases: [(&str, fn(&PathError) -> bool, &str); 6] = [
+        (
+            "x_m,y_m\n0,0\n1,zz\n",
+            |e| matches!(e, PathError::BadRow { line: 3, .. }),
+            "line 3",
+        ),
+        (
+            "x_m,y_m\n0,0\n1,NaN\n",
+            |e| matches!(e, PathError::NonFinite { line: 3, .. }),
+            "y_m",
+        ),
+        (
+            "x_m,y_m\n0,0\n0,0\n",
+            |e| matches!(e, PathError::DuplicatePoint { line: 3, .. }),
+            "repeats",
+        ),
+        (
+            "x_m,y_m\n0,0\n",
+            |e| matches!(e, PathError::TooFewPoints { found: 1, .. }),
+            "at least 2",
+        ),
+        (
+            "x,y\n0,0\n1,1\n",
+            |e| matches!(e, PathError::Header { .. }),
+            "x_m",
+        ),
+        (
+            "x_m,y_m,speed_mps\n0,0,0.3\n1,0,-1\n",
+            |e| {
+                matches!(
+                    e,
+                    PathError::NonFinite {
+                        column: "speed_mps",
+                        ..
+                    }
+                )
+            },
+            "speed",
+        ),
+    ];
+    for (text, is, needle) in cases {
+        let f = csv_file(text);
+        let e = Path::from_csv(f.path(), 0.3).expect_err(text);
+        let msg = e.to_string();
+        assert!(is(&e), "{text:?}: {e:?}");
+        assert!(msg.contains(needle), "{msg}");
+        assert!(msg.contains(&f.path().display().to_string()), "{msg}");
+    }
+    let missing = std::path::Path::new("/nonexistent/waypoints.csv");
+    let e = Path::from_csv(missing, 0.3).expect_err("missing");
+    assert!(matches!(e, PathError::Io { .. }) && e.to_string().contains("waypoints.csv"));
 }
