@@ -457,7 +457,8 @@ impl OneStepModel for ArxModel {
     fn linearise(&self, state: &VehicleState, drive: [f64; 2]) -> Linearisation {
         let x = self.features.inputs(state, drive);
         let d = x.len();
-        let targets: [f64; 6] = std::array::from_fn(|j| pipeline::linear_eval(&self.coefficients[j], &x));
+        let targets: [f64; 6] =
+            std::array::from_fn(|j| pipeline::linear_eval(&self.coefficients[j], &x));
         let dtargets: [Vec<f64>; 6] = std::array::from_fn(|j| self.coefficients[j][..d].to_vec());
         self.features.chain(state, targets, &dtargets)
     }

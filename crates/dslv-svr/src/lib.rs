@@ -54,8 +54,8 @@ pub use features::{FeatureChoice, FeatureSet};
 pub use fitness::{FitnessMode, Hyperparameters, SearchBox, SearchMethod, SearchSpace};
 pub use kernel::{DEFAULT_CACHE_MB, Kernel, SquaredDistances};
 pub use model::{
-    AnyModel, Linearisation, MODEL_FORMAT, MODEL_FORMAT_VERSION, ModelKind, OLDEST_READABLE_MODEL_VERSION,
-    OneStepModel,
+    AnyModel, Linearisation, MODEL_FORMAT, MODEL_FORMAT_VERSION, ModelKind,
+    OLDEST_READABLE_MODEL_VERSION, OneStepModel,
 };
 pub use motion::{
     DataFingerprint, MotionModel, SolverConfig, StateModel, StateReport, TrainConfig,
