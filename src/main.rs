@@ -53,6 +53,9 @@ enum Command {
     /// Drive the two tracks over CAN (CiA 402) with a profile and record the run;
     /// `--bus loopback` runs against the emulated vehicle in this process.
     Drive(cmd::drive::Args),
+    /// Steer the vehicle along a path (MPC on a learned model, or pure pursuit) in the
+    /// simulator or over CAN, and record the run with its tracking errors.
+    Track(cmd::track::Args),
     /// Run the emulated vehicle (two CiA 402 drives and a navigation node, moved by the
     /// simulator in real time) on a CAN bus.
     Emulate(cmd::emulate::Args),
@@ -77,6 +80,10 @@ fn main() -> ExitCode {
         Command::Simulate(a) => cmd::simulate::run(a),
         Command::Svr(c) => cmd::svr::run(c),
         Command::Drive(a) => match cmd::drive::run(a) {
+            Ok(code) => return code,
+            Err(e) => Err(e),
+        },
+        Command::Track(a) => match cmd::track::run(a) {
             Ok(code) => return code,
             Err(e) => Err(e),
         },

@@ -105,7 +105,8 @@ pub fn exit_code(reason: &StopReason) -> ExitCode {
     }
 }
 
-fn print_report(report: &DriveReport, record: &std::path::Path) {
+/// Prints how the run ended, its counts, the stop log and where the samples went.
+pub fn print_report(report: &DriveReport, record: &std::path::Path) {
     println!("drive: stop-reason={}", report.reason.kind());
     match report.reason {
         StopReason::Shutdown => {
@@ -169,6 +170,78 @@ fn check_program(p: &DriveProgram, duration_s: f64) -> Result<()> {
         );
     }
     Ok(())
+}
+
+/// What the in-process emulated vehicle of `--bus loopback` is built from.
+pub struct Loopback<'a> {
+    /// `--sim-config`.
+    pub sim_config: Option<&'a PathBuf>,
+    /// The scenario whose simulator configuration it uses without `--sim-config`.
+    pub scenario: Option<&'a dslv_sim::Scenario>,
+    /// `--fault` specs.
+    pub faults: &'a [String],
+}
+
+/// Runs the gateway with `profile` on `spec`'s bus until it stops: on SocketCAN, or on
+/// the loopback bus against the emulated vehicle of `loopback` in this process.
+pub fn run_gateway(
+    spec: &BusSpec,
+    cfg: &dslv_can::GatewayConfig,
+    profile: Box<dyn DriveProfile>,
+    opts: &DriveOptions,
+    loopback: &Loopback<'_>,
+    progress: &mut dyn FnMut(dslv_can::DriveProgress),
+) -> Result<DriveReport> {
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .context("starting the async runtime")?;
+    rt.block_on(async {
+        match spec {
+            BusSpec::SocketCan(iface) => {
+                let bus = SocketCanBus::open(iface, &[])
+                    .with_context(|| format!("opening CAN interface {iface}"))?;
+                dslv_can::run_drive(
+                    bus,
+                    cfg,
+                    profile,
+                    opts,
+                    crate::cli::shutdown_signal(),
+                    progress,
+                )
+                .await
+                .map_err(anyhow::Error::from)
+            }
+            BusSpec::Loopback => {
+                // The same gateway configuration and scenario as the master's, loaded once.
+                let sim = vehicle::sim_config(loopback.sim_config, loopback.scenario)?;
+                let emu = vehicle::emulated(cfg, &sim, loopback.faults)?;
+                let hub = LoopbackHub::new();
+                let gw_bus = hub.endpoint();
+                let emu_bus = hub.endpoint();
+                let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
+                let emulator =
+                    tokio::spawn(dslv_can::run_emulator(emu_bus, emu, None, async move {
+                        let _ = stop_rx.await;
+                    }));
+                let report = dslv_can::run_drive(
+                    gw_bus,
+                    cfg,
+                    profile,
+                    opts,
+                    crate::cli::shutdown_signal(),
+                    progress,
+                )
+                .await;
+                // Give the vehicle a moment to act on the last frames, then stop it.
+                tokio::time::sleep(Duration::from_millis(50)).await;
+                let _ = stop_tx.send(());
+                let _ = emulator.await;
+                report.map_err(anyhow::Error::from)
+            }
+        }
+    })
 }
 
 /// Run `dslv drive`; the exit code tells how the run ended.
@@ -279,11 +352,6 @@ pub fn run(args: Args) -> Result<ExitCode> {
         ProgressStyle::with_template("{spinner} {msg} [{bar:30}] {pos}/{len} (0.1 s)")
             .unwrap_or_else(|_| ProgressStyle::default_bar()),
     );
-    let rt = tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(2)
-        .enable_all()
-        .build()
-        .context("starting the async runtime")?;
     let mut run_start: Option<f64> = None;
     let mut progress = |p: dslv_can::DriveProgress| {
         bar.set_message(format!("{:?}", p.phase).to_lowercase());
@@ -292,51 +360,12 @@ pub fn run(args: Args) -> Result<ExitCode> {
             bar.set_position(((p.t - t0) * 10.0) as u64);
         }
     };
-    let report = rt.block_on(async {
-        match &spec {
-            BusSpec::SocketCan(iface) => {
-                let bus = SocketCanBus::open(iface, &[])
-                    .with_context(|| format!("opening CAN interface {iface}"))?;
-                dslv_can::run_drive(
-                    bus,
-                    &cfg,
-                    profile,
-                    &opts,
-                    crate::cli::shutdown_signal(),
-                    &mut progress,
-                )
-                .await
-                .map_err(anyhow::Error::from)
-            }
-            BusSpec::Loopback => {
-                // The same gateway configuration and scenario as the master's, loaded once.
-                let sim = vehicle::sim_config(args.sim_config.as_ref(), scenario.as_ref())?;
-                let emu = vehicle::emulated(&cfg, &sim, &args.faults)?;
-                let hub = LoopbackHub::new();
-                let gw_bus = hub.endpoint();
-                let emu_bus = hub.endpoint();
-                let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
-                let emulator =
-                    tokio::spawn(dslv_can::run_emulator(emu_bus, emu, None, async move {
-                        let _ = stop_rx.await;
-                    }));
-                let report = dslv_can::run_drive(
-                    gw_bus,
-                    &cfg,
-                    profile,
-                    &opts,
-                    crate::cli::shutdown_signal(),
-                    &mut progress,
-                )
-                .await;
-                // Give the vehicle a moment to act on the last frames, then stop it.
-                tokio::time::sleep(Duration::from_millis(50)).await;
-                let _ = stop_tx.send(());
-                let _ = emulator.await;
-                report.map_err(anyhow::Error::from)
-            }
-        }
-    })?;
+    let loopback = Loopback {
+        sim_config: args.sim_config.as_ref(),
+        scenario: scenario.as_ref(),
+        faults: &args.faults,
+    };
+    let report = run_gateway(&spec, &cfg, profile, &opts, &loopback, &mut progress)?;
     bar.finish_and_clear();
     print_report(&report, &args.record);
     Ok(exit_code(&report.reason))

@@ -9,4 +9,5 @@ pub mod profile;
 pub mod reproduce;
 pub mod simulate;
 pub mod svr;
+pub mod track;
 pub mod train;

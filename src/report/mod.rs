@@ -11,7 +11,7 @@ mod generalisation;
 mod metrics;
 mod output;
 mod paper;
-mod plot;
+pub mod plot;
 mod tables;
 
 use std::fs;

@@ -646,7 +646,7 @@ impl Simulator {
 
     /// The drive forces \[N\] the next step would apply under `command` (what
     /// [`Simulator::step`] would return now).
-    pub(crate) fn forces_for(&self, command: TrackCommand) -> DriveForces {
+    pub fn forces_for(&self, command: TrackCommand) -> DriveForces {
         let targets = match command {
             TrackCommand::Forces(f) => return f,
             TrackCommand::BeltSpeeds(v) => [v.left.0, v.right.0],

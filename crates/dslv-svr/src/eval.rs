@@ -501,8 +501,7 @@ pub fn comparison_table(evaluations: &[(&str, &Evaluation)]) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::motion::MotionModel;
-    use crate::motion::tests::{runs, tiny_config};
+    use crate::motion::tests::{runs, tiny_model};
     use crate::pipeline::tests::skid_steer;
 
     #[test]
@@ -514,8 +513,8 @@ mod tests {
 
     #[test]
     fn evaluation_reports_every_state_and_horizon() {
-        let (model, _) = MotionModel::train(&runs(), &tiny_config(), &mut |_| {}).unwrap();
-        let e = evaluate(&model, &runs(), EvalBlock::Test).unwrap();
+        let model = tiny_model();
+        let e = evaluate(model, &runs(), EvalBlock::Test).unwrap();
         assert_eq!(e.states.len(), 6);
         // Test blocks: 160 − 112 and 120 − 84 samples.
         assert_eq!(e.pairs, (160 - 112 - 1) + (120 - 84 - 1));
@@ -536,10 +535,10 @@ mod tests {
 
     #[test]
     fn another_sampling_interval_is_an_error() {
-        let (model, _) = MotionModel::train(&runs(), &tiny_config(), &mut |_| {}).unwrap();
+        let model = tiny_model();
         let other = skid_steer(50, 0.2, 50.0, 80.0, 0.0);
         assert!(matches!(
-            evaluate(&model, &[other], EvalBlock::Whole),
+            evaluate(model, &[other], EvalBlock::Whole),
             Err(SvrError::SampleIntervalMismatch { .. })
         ));
     }

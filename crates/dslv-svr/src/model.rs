@@ -400,7 +400,7 @@ mod tests {
         use super::*;
         use crate::baseline::ArxModel;
         use crate::features::FeatureChoice;
-        use crate::motion::tests::{runs, tiny_config};
+        use crate::motion::tests::runs;
         use proptest::prelude::*;
         use std::sync::OnceLock;
 
@@ -408,12 +408,7 @@ mod tests {
         const JACOBIAN_TOL: f64 = 1e-5;
 
         fn svr() -> &'static MotionModel {
-            static M: OnceLock<MotionModel> = OnceLock::new();
-            M.get_or_init(|| {
-                MotionModel::train(&runs(), &tiny_config(), &mut |_| {})
-                    .expect("train")
-                    .0
-            })
+            crate::motion::tests::tiny_model()
         }
 
         fn arx() -> &'static ArxModel {

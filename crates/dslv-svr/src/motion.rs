@@ -786,6 +786,18 @@ pub(crate) mod tests {
         ]
     }
 
+    /// One model trained on [`runs`] with [`tiny_config`], shared by the tests that only
+    /// need some trained model (training it takes seconds; each test used to train its
+    /// own).
+    pub(crate) fn tiny_model() -> &'static MotionModel {
+        static MODEL: std::sync::OnceLock<MotionModel> = std::sync::OnceLock::new();
+        MODEL.get_or_init(|| {
+            MotionModel::train(&runs(), &tiny_config(), &mut |_| {})
+                .unwrap()
+                .0
+        })
+    }
+
     #[test]
     fn presets_validate() {
         TrainConfig::default().validate().unwrap();
@@ -875,12 +887,12 @@ pub(crate) mod tests {
 
     #[test]
     fn saved_model_predicts_bit_identically() {
-        let (model, _) = MotionModel::train(&runs(), &tiny_config(), &mut |_| {}).unwrap();
+        let model = tiny_model();
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("m.msgpack");
         model.save(&path).unwrap();
         let back = MotionModel::load(&path).unwrap();
-        assert_eq!(back, model);
+        assert_eq!(&back, model);
         let tr = &runs()[0];
         for s in tr.samples.iter().step_by(7) {
             let a = model
@@ -900,7 +912,7 @@ pub(crate) mod tests {
     /// predicting other numbers; a dataset given as a model says what it is.
     #[test]
     fn a_changed_model_file_is_refused_by_its_checksum() {
-        let (model, _) = MotionModel::train(&runs(), &tiny_config(), &mut |_| {}).unwrap();
+        let model = tiny_model();
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("m.msgpack");
         model.save(&path).unwrap();
@@ -923,7 +935,7 @@ pub(crate) mod tests {
     /// is an error naming the file and leaves no temporary file behind.
     #[test]
     fn a_failed_save_leaves_no_temporary_file() {
-        let (model, _) = MotionModel::train(&runs(), &tiny_config(), &mut |_| {}).unwrap();
+        let model = tiny_model();
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("m.msgpack");
         std::fs::create_dir(&path).unwrap();
@@ -938,7 +950,7 @@ pub(crate) mod tests {
 
     #[test]
     fn corrupt_and_foreign_files_are_clear_errors() {
-        let (model, _) = MotionModel::train(&runs(), &tiny_config(), &mut |_| {}).unwrap();
+        let model = tiny_model();
         let bytes = model.to_bytes().unwrap();
         assert!(matches!(
             MotionModel::from_bytes(&bytes[..bytes.len() / 2], "half"),
