@@ -214,7 +214,7 @@ pub fn run(args: Args) -> Result<ExitCode> {
     if let Some(c) = &args.sim_config {
         plan = plan.input("--sim-config", c);
     }
-    if !dslv_control::BUILTIN_PATHS.contains(&args.path.as_str()) {
+    if args.path.to_ascii_lowercase().ends_with(".csv") {
         plan = plan.input("--path", FsPath::new(&args.path));
     }
     plan.output(
@@ -253,10 +253,17 @@ pub fn run(args: Args) -> Result<ExitCode> {
         None => None,
     };
     let (mode, period) = drive_mode(args.controller, model)?;
-    let path = if dslv_control::BUILTIN_PATHS.contains(&args.path.as_str()) {
-        Path::builtin(&args.path, args.speed)?
-    } else {
+    // The model's step as recorded can carry float noise (0.10000000000000142 s).
+    let period = (period * 1e6).round() / 1e6;
+    let path = if args.path.to_ascii_lowercase().ends_with(".csv") {
         Path::from_csv(FsPath::new(&args.path), args.speed)?
+    } else {
+        Path::builtin(&args.path, args.speed).with_context(|| {
+            format!(
+                "--path {}: not a built-in path, nor a waypoint .csv file",
+                args.path
+            )
+        })?
     };
     let scenario = args.scenario.as_deref().map(load_scenario).transpose()?;
     let mut sim_cfg = vehicle::sim_config(args.sim_config.as_ref(), scenario.as_ref())?;
@@ -371,7 +378,7 @@ pub fn run(args: Args) -> Result<ExitCode> {
         .map(MetricsRecorder::finish)
         .context("no metrics were recorded")?;
     write_table(&table, &log.rows)?;
-    print!("{metrics}");
+    println!("{metrics}");
     println!("track: {} samples recorded", recorded);
     cli::wrote(&args.record);
     cli::wrote(&table);

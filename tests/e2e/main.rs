@@ -15,4 +15,5 @@ mod reproduce;
 mod safety;
 mod simulate;
 mod svr;
+mod track;
 mod train;
