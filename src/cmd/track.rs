@@ -109,12 +109,18 @@ pub struct Args {
     #[arg(long)]
     pub track_gauge: Option<f64>,
     /// MPC prediction horizon [s].
-    #[arg(long, default_value_t = MpcOptions::default().horizon_s)]
-    pub horizon: f64,
+    #[arg(long)]
+    pub horizon: Option<f64>,
     /// Over the CAN gateway: stop the vehicle (stop reason `controller`) when one
     /// controller solve takes longer than this [ms] (default: the control period).
     #[arg(long)]
     pub max_solve_ms: Option<f64>,
+    /// MPC options as TOML (dslv-control's `MpcOptions`: `horizon_s`, `block_steps`,
+    /// `max_iterations`, `time_budget_ms`, `[weights]`, `[disturbance]`, `[limits]`, ...;
+    /// docs/control.md). Omitted fields keep their defaults; `--horizon` and
+    /// `--no-disturbance-estimate` override the file.
+    #[arg(long)]
+    pub mpc_config: Option<PathBuf>,
     /// Switch the MPC's online estimate of the current off (to show what it does).
     #[arg(long)]
     pub no_disturbance_estimate: bool,
@@ -214,6 +220,9 @@ pub fn run(args: Args) -> Result<ExitCode> {
     if let Some(c) = &args.sim_config {
         plan = plan.input("--sim-config", c);
     }
+    if let Some(c) = &args.mpc_config {
+        plan = plan.input("--mpc-config", c);
+    }
     if args.path.to_ascii_lowercase().ends_with(".csv") {
         plan = plan.input("--path", FsPath::new(&args.path));
     }
@@ -277,12 +286,22 @@ pub fn run(args: Args) -> Result<ExitCode> {
         .duration
         .unwrap_or(2.0 * path.length() / args.speed + 60.0);
 
-    let mut mpc = MpcOptions {
-        horizon_s: args.horizon,
-        control_period_s: period,
-        ..MpcOptions::default()
+    let mut mpc = match &args.mpc_config {
+        Some(p) => {
+            let text = std::fs::read_to_string(p)
+                .with_context(|| format!("reading --mpc-config {}", p.display()))?;
+            toml::from_str::<MpcOptions>(&text)
+                .with_context(|| format!("--mpc-config {}", p.display()))?
+        }
+        None => MpcOptions::default(),
     };
-    mpc.disturbance.enabled = !args.no_disturbance_estimate;
+    mpc.control_period_s = period;
+    if let Some(h) = args.horizon {
+        mpc.horizon_s = h;
+    }
+    if args.no_disturbance_estimate {
+        mpc.disturbance.enabled = false;
+    }
     let gauge = args.track_gauge.unwrap_or(match &lp {
         Loop::Sim => sim_cfg.tracks.centre_distance_m,
         Loop::Gateway(_) => {

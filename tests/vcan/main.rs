@@ -14,3 +14,4 @@ mod canutils;
 mod drive;
 mod fieldloop;
 mod support;
+mod track;
