@@ -125,9 +125,9 @@ impl Default for DisturbanceOptions {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct MpcOptions {
-    /// Prediction horizon \[s\] (> 0, default 2.5): N = round(horizon / model step) steps.
+    /// Prediction horizon \[s\] (> 0, default 2.0): N = round(horizon / model step) steps.
     pub horizon_s: f64,
-    /// Move blocking: each decision holds for this many model steps (≥ 1, default 5).
+    /// Move blocking: each decision holds for this many model steps (≥ 1, default 4).
     pub block_steps: usize,
     /// The period between calls of [`Controller::command`] \[s\] (> 0, default 0.1): the
     /// warm start shifts by it, and the rate limits are per period.
@@ -139,8 +139,9 @@ pub struct MpcOptions {
     pub weights: MpcWeights,
     /// Gauss–Newton iterations per period (≥ 1, default 3).
     pub max_iterations: usize,
-    /// Wall-time budget of one solve \[ms\] (> 0, default 40): no iteration starts that
-    /// would be expected to end past it; the best point so far is used.
+    /// Wall-time budget of one solve \[ms\] (> 0, default 20): after the first
+    /// iteration, no rollout starts that the previous one's duration says would end past
+    /// it; the best point so far is used.
     pub time_budget_ms: f64,
     /// The disturbance estimate.
     pub disturbance: DisturbanceOptions,
@@ -159,13 +160,13 @@ pub struct MpcOptions {
 impl Default for MpcOptions {
     fn default() -> Self {
         Self {
-            horizon_s: 2.5,
-            block_steps: 5,
+            horizon_s: 2.0,
+            block_steps: 4,
             control_period_s: 0.1,
             limits: None,
             weights: MpcWeights::default(),
             max_iterations: 3,
-            time_budget_ms: 40.0,
+            time_budget_ms: 20.0,
             disturbance: DisturbanceOptions::default(),
             slow_distance_m: 2.0,
             min_speed_mps: 0.05,
@@ -535,6 +536,14 @@ impl<'m> Mpc<'m> {
 
     /// Projected Levenberg–Marquardt from the warm start; returns the plan and the
     /// iterations taken.
+    ///
+    /// One linearised rollout at the warm start, then per iteration a damped
+    /// Gauss–Newton step on the inputs not held at an active bound, checked by a plain
+    /// rollout (accepted if the cost falls, otherwise retried with more damping), and a
+    /// new linearisation only if another iteration follows. Each pass is timed, and no
+    /// pass starts that the last one's duration says would end past the time budget.
+    /// The first iteration always runs; when its check would overrun the budget, its
+    /// step is taken unchecked (real-time iteration, Diehl et al. 2005).
     fn solve(
         &self,
         x0: &VehicleState,
@@ -542,15 +551,20 @@ impl<'m> Mpc<'m> {
         started: Instant,
     ) -> Result<(Vec<[f64; 2]>, usize), ControlError> {
         let budget = self.options.time_budget_ms * 1e-3;
+        let elapsed = || started.elapsed().as_secs_f64();
         let mut plan = self.warm_start(targets.first().map_or(0.0, |t| t.point.s));
         let mut bounds = self.project(&mut plan);
+        let t0 = elapsed();
         let mut current = self.rollout(x0, &plan, targets, true)?;
+        let linear_pass = elapsed() - t0;
+        // A plain rollout costs less than a linearised one; until one is timed, assume
+        // the same.
+        let mut plain_pass = linear_pass;
         let mut lambda = 1e-3;
         let mut iterations = 0;
         let nz = 2 * plan.len();
         while iterations < self.options.max_iterations {
-            let elapsed = started.elapsed().as_secs_f64();
-            if iterations > 0 && elapsed * (iterations as f64 + 1.0) / iterations as f64 > budget {
+            if iterations > 0 && elapsed() + plain_pass > budget {
                 break;
             }
             iterations += 1;
@@ -573,8 +587,11 @@ impl<'m> Mpc<'m> {
                 break;
             }
             let nf = free.len();
-            let mut improved = false;
-            for _ in 0..4 {
+            let mut accepted = None;
+            for attempt in 0..4 {
+                if attempt > 0 && elapsed() + plain_pass > budget {
+                    break;
+                }
                 let mut hf = DMatrix::<f64>::zeros(nf, nf);
                 let mut gf = DVector::<f64>::zeros(nf);
                 for (a, &i) in free.iter().enumerate() {
@@ -594,24 +611,36 @@ impl<'m> Mpc<'m> {
                     trial[i / 2][i % 2] += step[a] * self.scale[i % 2];
                 }
                 let trial_bounds = self.project(&mut trial);
-                let t = self.rollout(x0, &trial, targets, true)?;
-                if t.cost < current.cost {
-                    let gain = current.cost - t.cost;
+                if elapsed() + plain_pass > budget {
+                    // No time to check the step: take it as real-time iteration does (a
+                    // damped Gauss–Newton step from a warm start), and stop.
                     plan = trial;
-                    bounds = trial_bounds;
-                    current = t;
+                    return Ok((plan, iterations));
+                }
+                let t1 = elapsed();
+                let t = self.rollout(x0, &trial, targets, false)?;
+                plain_pass = elapsed() - t1;
+                if t.cost < current.cost {
                     lambda = (lambda / 4.0).max(1e-7);
-                    improved = gain > 1e-9 * current.cost.max(1e-12);
+                    accepted = Some((trial, trial_bounds, t));
                     break;
                 }
                 lambda *= 8.0;
-                if started.elapsed().as_secs_f64() > budget {
-                    break;
-                }
             }
-            if !improved {
+            let Some((trial, trial_bounds, t)) = accepted else {
+                break;
+            };
+            let gain = current.cost - t.cost;
+            plan = trial;
+            bounds = trial_bounds;
+            current = t;
+            let more = iterations < self.options.max_iterations
+                && gain > 1e-6 * current.cost.max(1e-12)
+                && elapsed() + linear_pass + plain_pass <= budget;
+            if !more {
                 break;
             }
+            current = self.rollout(x0, &plan, targets, true)?;
         }
         Ok((plan, iterations))
     }

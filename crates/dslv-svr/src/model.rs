@@ -66,7 +66,7 @@ impl std::fmt::Display for ModelKind {
 /// drives as `[left, right]`.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Linearisation {
-    /// The next state, as [`OneStepModel::predict_next`] gives it.
+    /// The next state, as [`OneStepModel::predict_next`] gives it (to rounding).
     pub next: VehicleState,
     /// ∂next/∂state (6 × 6).
     pub state: SMatrix<f64, 6, 6>,
@@ -406,6 +406,8 @@ mod tests {
 
         /// Agreement, relative to max(1, |entry|).
         const JACOBIAN_TOL: f64 = 1e-5;
+        /// The linearisation's next state vs `predict_next` (summation order differs).
+        const NEXT_TOL: f64 = 1e-9;
 
         fn svr() -> &'static MotionModel {
             static M: OnceLock<MotionModel> = OnceLock::new();
@@ -437,10 +439,20 @@ mod tests {
         fn agree(m: &dyn OneStepModel, s: &VehicleState, u: [f64; 2]) -> Result<(), String> {
             let exact = m.linearise(s, u);
             let fd = Linearisation::by_finite_differences(m, s, u);
-            if exact.next != m.predict_next(s, u) {
-                return Err("next state differs from predict_next".into());
-            }
             let close = |a: f64, b: f64| (a - b).abs() <= JACOBIAN_TOL * a.abs().max(1.0);
+            let want = m.predict_next(s, u).to_array();
+            if exact
+                .next
+                .to_array()
+                .iter()
+                .zip(want)
+                .any(|(a, b)| (a - b).abs() > NEXT_TOL)
+            {
+                return Err(format!(
+                    "next state {:?} vs predict_next {want:?}",
+                    exact.next
+                ));
+            }
             for (a, b) in exact.state.iter().zip(fd.state.iter()) {
                 if !close(*a, *b) {
                     return Err(format!("state Jacobian {} vs {}", exact.state, fd.state));

@@ -430,7 +430,7 @@ impl SvrModel {
         sum - self.rho
     }
 
-    /// f(x) as [`predict`](Self::predict) gives it, and its gradient ∂f/∂x written into
+    /// f(x) as [`predict`](Self::predict) gives it (to rounding), and its gradient ∂f/∂x written into
     /// `gradient` (one value per feature).
     ///
     /// RBF: ∂/∂x exp(−γ‖x − s‖²) = −2γ(x − s)·exp(−γ‖x − s‖²), summed with the dual
@@ -447,15 +447,38 @@ impl SvrModel {
         let mut sum = 0.0;
         match self.kernel {
             Kernel::Rbf => {
+                // Blocks of LANES support vectors: the branch-free exponentials of a block
+                // vectorise. The sum's order differs from `predict`'s, so the two agree to
+                // rounding, not bit for bit.
+                const LANES: usize = 8;
                 let g2 = -2.0 * self.gamma;
-                for (sv, c) in self.support.chunks_exact(d).zip(&self.coef) {
-                    let k = kernel::exp_nonpositive(-self.gamma * kernel::squared_distance(sv, x));
-                    let ck = c * k;
+                let mut accumulate = |sv: &[f64], ck: f64| {
                     sum += ck;
                     let w = g2 * ck;
                     for ((g, xi), si) in gradient.iter_mut().zip(x).zip(sv) {
                         *g += w * (xi - si);
                     }
+                };
+                let mut blocks = self.support.chunks_exact(LANES * d);
+                let mut coefs = self.coef.chunks_exact(LANES);
+                for (svs, cs) in (&mut blocks).zip(&mut coefs) {
+                    let mut arg = [0.0; LANES];
+                    for (a, sv) in arg.iter_mut().zip(svs.chunks_exact(d)) {
+                        *a = -self.gamma * kernel::squared_distance(sv, x);
+                    }
+                    let mut ck = [0.0; LANES];
+                    for ((k, a), c) in ck.iter_mut().zip(&arg).zip(cs) {
+                        *k = c * kernel::exp_nonpositive(*a);
+                    }
+                    for (sv, k) in svs.chunks_exact(d).zip(ck) {
+                        accumulate(sv, k);
+                    }
+                }
+                for (sv, c) in blocks.remainder().chunks_exact(d).zip(coefs.remainder()) {
+                    accumulate(
+                        sv,
+                        c * kernel::exp_nonpositive(-self.gamma * kernel::squared_distance(sv, x)),
+                    );
                 }
             }
             Kernel::Linear => {
