@@ -354,7 +354,10 @@ impl<'m> Mpc<'m> {
     fn estimate(&mut self, t: f64, measured: &VehicleState) {
         let Some((t0, prev)) = self.last else { return };
         let elapsed = t - t0;
-        if !(elapsed > 0.0) || elapsed > 10.0 * self.dt.max(self.options.control_period_s) {
+        if elapsed.is_nan()
+            || elapsed <= 0.0
+            || elapsed > 10.0 * self.dt.max(self.options.control_period_s)
+        {
             return;
         }
         let n = ((elapsed / self.dt).round() as usize).max(1);
@@ -445,7 +448,7 @@ impl<'m> Mpc<'m> {
                 let next = if let Some(jm) = jac.as_mut() {
                     let lin = self.model.linearise(&x, u);
                     let a: SMatrix<f64, 6, 6> = lin.state;
-                    let mut s = &a * &sens;
+                    let mut s = a * &sens;
                     for j in 0..2 {
                         for row in 0..6 {
                             s[(row, 2 * b + j)] += lin.drive[(row, j)] * self.scale[j];

@@ -162,7 +162,8 @@ fn the_disturbance_estimate_removes_the_steady_cross_track_error() {
 fn mpc_tracks_with_arx_and_svr_models_identified_from_excitation() {
     let plant = nominal();
     let run = excitation(&plant, 1200);
-    let (arx, _) = ArxModel::fit(&[run.clone()], FeatureChoice::Commands, 0.7).expect("arx");
+    let (arx, _) =
+        ArxModel::fit(std::slice::from_ref(&run), FeatureChoice::Commands, 0.7).expect("arx");
     let mut config = dslv_svr::TrainConfig::quick();
     config.features = FeatureChoice::Commands;
     config.pso.population = 4;
@@ -193,13 +194,12 @@ fn mpc_commands_respect_the_box_and_rate_limits() {
     let mut prev = [0.0, 0.0];
     for k in 0..3000 {
         let step = c.command(k as f64 * DT, &state).expect("step");
-        for j in 0..2 {
-            let u = step.drive[j];
+        for (j, (u, p)) in step.drive.iter().zip(prev).enumerate() {
             assert!(
-                u >= limits.min[j] - 1e-12 && u <= limits.max[j] + 1e-12,
+                *u >= limits.min[j] - 1e-12 && *u <= limits.max[j] + 1e-12,
                 "{u}"
             );
-            assert!((u - prev[j]).abs() <= limits.max_change[j] + 1e-12 || step.done);
+            assert!((u - p).abs() <= limits.max_change[j] + 1e-12 || step.done);
         }
         if step.done {
             return;
@@ -262,9 +262,12 @@ fn waypoint_file_reads_points_and_optional_speeds() {
     assert!((p.end().heading - std::f64::consts::FRAC_PI_2).abs() < 1e-12);
 }
 
+/// A waypoint file's text, the error it must give, and a phrase of its message.
+type Case = (&'static str, fn(&PathError) -> bool, &'static str);
+
 #[test]
 fn waypoint_file_errors_name_file_and_line() {
-    let cases: [(&str, fn(&PathError) -> bool, &str); 6] = [
+    let cases: [Case; 6] = [
         (
             "x_m,y_m\n0,0\n1,zz\n",
             |e| matches!(e, PathError::BadRow { line: 3, .. }),
