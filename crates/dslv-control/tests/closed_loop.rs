@@ -319,3 +319,42 @@ fn waypoint_file_errors_name_file_and_line() {
     let e = Path::from_csv(missing, 0.3).expect_err("missing");
     assert!(matches!(e, PathError::Io { .. }) && e.to_string().contains("waypoints.csv"));
 }
+
+/// The table of docs/control.md: every built-in path, nominal and slipping plant, pure
+/// pursuit and MPC with and without the estimate. Prints only; run with
+/// `cargo test -p dslv-control --test closed_loop -- --ignored --nocapture`.
+#[test]
+#[ignore = "prints the measurement table of docs/control.md"]
+fn print_tracking_table() {
+    let start = VehicleState::default();
+    let model = nominal();
+    println!(
+        "| path, plant | pure pursuit RMS / max [m] | MPC RMS / max [m] | MPC without the estimate RMS / max [m] |"
+    );
+    for name in ["line", "square", "survey", "circle"] {
+        for (label, plant) in [
+            ("nominal", nominal()),
+            ("slip + current", slipping_in_current([0.0, 0.04])),
+        ] {
+            let pp = track_on_model(&mut pursuit(name), &plant, &start, TIMEOUT_S).expect("pp");
+            let on = track_on_model(&mut mpc(&model, name, true), &plant, &start, TIMEOUT_S)
+                .expect("mpc");
+            let off = track_on_model(&mut mpc(&model, name, false), &plant, &start, TIMEOUT_S)
+                .expect("mpc");
+            let cell = |m: &dslv_control::TrackingMetrics| {
+                format!(
+                    "{:.3} / {:.3}{}",
+                    m.cross_track_rms_m,
+                    m.cross_track_max_m,
+                    if m.completed { "" } else { " (not completed)" }
+                )
+            };
+            println!(
+                "| {name}, {label} | {} | {} | {} |",
+                cell(&pp.metrics),
+                cell(&on.metrics),
+                cell(&off.metrics)
+            );
+        }
+    }
+}
