@@ -283,6 +283,7 @@ fn fit_checked(
             kernel: params.kernel,
             gamma: params.gamma,
             n_features: d,
+            lanes: Lanes::new(&support, &coef, d),
             support,
             coef,
             rho: sol.rho,
@@ -311,6 +312,40 @@ pub struct SvrModel {
     /// α_i − α*_i per support vector.
     coef: Vec<f64>,
     rho: f64,
+    /// The support vectors again, transposed in blocks of [`LANES`] for the gradient
+    /// (derived from `support` and `coef`, never stored in a file).
+    lanes: Lanes,
+}
+
+/// Support vectors per block of [`Lanes`].
+const LANES: usize = 8;
+
+/// Support vectors in blocks of [`LANES`], feature-major inside a block
+/// (`values[(block·d + j)·LANES + lane]`), the last block padded with zero coefficients,
+/// so the kernel sums of a block vectorise across support vectors.
+#[derive(Debug, Clone, PartialEq, Default)]
+struct Lanes {
+    values: Vec<f64>,
+    coef: Vec<f64>,
+}
+
+impl Lanes {
+    fn new(support: &[f64], coef: &[f64], d: usize) -> Self {
+        let blocks = coef.len().div_ceil(LANES);
+        let mut values = vec![0.0; blocks * d * LANES];
+        let mut padded = vec![0.0; blocks * LANES];
+        for (i, (sv, c)) in support.chunks_exact(d.max(1)).zip(coef).enumerate() {
+            let (b, l) = (i / LANES, i % LANES);
+            padded[i] = *c;
+            for (j, v) in sv.iter().enumerate() {
+                values[(b * d + j) * LANES + l] = *v;
+            }
+        }
+        Self {
+            values,
+            coef: padded,
+        }
+    }
 }
 
 #[derive(Serialize, Deserialize)]
@@ -369,6 +404,7 @@ impl TryFrom<ModelRepr> for SvrModel {
             kernel: r.kernel,
             gamma: r.gamma,
             n_features: r.n_features,
+            lanes: Lanes::new(&r.support, &r.coef, r.n_features),
             support: r.support,
             coef: r.coef,
             rho: r.rho,
@@ -437,49 +473,51 @@ impl SvrModel {
     /// coefficients; linear: Σ coef_i s_i.
     ///
     /// Returns NaN (and leaves `gradient` untouched) when `x` or `gradient` does not have
-    /// [`n_features`](Self::n_features) values.
+    /// [`n_features`](Self::n_features) values (or the model has none).
     pub fn predict_with_gradient(&self, x: &[f64], gradient: &mut [f64]) -> f64 {
         let d = self.n_features;
-        if x.len() != d || gradient.len() != d {
+        if d == 0 || x.len() != d || gradient.len() != d {
             return f64::NAN;
         }
         gradient.fill(0.0);
         let mut sum = 0.0;
         match self.kernel {
             Kernel::Rbf => {
-                // Blocks of LANES support vectors: the branch-free exponentials of a block
-                // vectorise. The sum's order differs from `predict`'s, so the two agree to
-                // rounding, not bit for bit.
-                const LANES: usize = 8;
+                // Blocks of LANES support vectors, transposed: every inner loop runs
+                // across the block's support vectors and vectorises. The sum's order
+                // differs from `predict`'s, so the two agree to rounding, not bit for bit.
                 let g2 = -2.0 * self.gamma;
-                let mut accumulate = |sv: &[f64], ck: f64| {
-                    sum += ck;
-                    let w = g2 * ck;
-                    for ((g, xi), si) in gradient.iter_mut().zip(x).zip(sv) {
-                        *g += w * (xi - si);
-                    }
-                };
-                let mut blocks = self.support.chunks_exact(LANES * d);
-                let mut coefs = self.coef.chunks_exact(LANES);
-                for (svs, cs) in (&mut blocks).zip(&mut coefs) {
-                    let mut arg = [0.0; LANES];
-                    for (a, sv) in arg.iter_mut().zip(svs.chunks_exact(d)) {
-                        *a = -self.gamma * kernel::squared_distance(sv, x);
+                let mut sums = [0.0; LANES];
+                for (block, cs) in self
+                    .lanes
+                    .values
+                    .chunks_exact(d * LANES)
+                    .zip(self.lanes.coef.chunks_exact(LANES))
+                {
+                    let mut d2 = [0.0; LANES];
+                    for (col, xj) in block.chunks_exact(LANES).zip(x) {
+                        for (a, s) in d2.iter_mut().zip(col) {
+                            let t = xj - s;
+                            *a += t * t;
+                        }
                     }
                     let mut ck = [0.0; LANES];
-                    for ((k, a), c) in ck.iter_mut().zip(&arg).zip(cs) {
-                        *k = c * kernel::exp_nonpositive(*a);
+                    for ((k, a), c) in ck.iter_mut().zip(&d2).zip(cs) {
+                        *k = c * kernel::exp_nonpositive(-self.gamma * a);
                     }
-                    for (sv, k) in svs.chunks_exact(d).zip(ck) {
-                        accumulate(sv, k);
+                    for (acc, k) in sums.iter_mut().zip(&ck) {
+                        *acc += k;
+                    }
+                    for ((g, col), xj) in gradient.iter_mut().zip(block.chunks_exact(LANES)).zip(x)
+                    {
+                        let mut acc = 0.0;
+                        for (k, s) in ck.iter().zip(col) {
+                            acc += k * (xj - s);
+                        }
+                        *g += g2 * acc;
                     }
                 }
-                for (sv, c) in blocks.remainder().chunks_exact(d).zip(coefs.remainder()) {
-                    accumulate(
-                        sv,
-                        c * kernel::exp_nonpositive(-self.gamma * kernel::squared_distance(sv, x)),
-                    );
-                }
+                sum = sums.iter().sum();
             }
             Kernel::Linear => {
                 for (sv, c) in self.support.chunks_exact(d).zip(&self.coef) {
