@@ -478,6 +478,21 @@ mod tests {
                 .prop_map(|(x, y, t, vx, vy, w)| VehicleState::from_array([x, y, t, vx, vy, w]))
         }
 
+        /// Contract: a model read back from its bytes linearises exactly like the one in
+        /// memory (the gradient's transposed support vectors are rebuilt on load).
+        #[test]
+        fn a_loaded_svr_model_linearises_like_the_one_in_memory() {
+            let m = AnyModel::Svr(Box::new(svr().clone()));
+            let back = AnyModel::from_bytes(&m.to_bytes().expect("encode"), "m").expect("decode");
+            assert_eq!(back, m);
+            let s = VehicleState::from_array([1.0, -2.0, 0.7, 0.3, 0.01, -0.05]);
+            let u = [60.0, 75.0];
+            assert_eq!(
+                back.as_model().linearise(&s, u),
+                m.as_model().linearise(&s, u)
+            );
+        }
+
         proptest! {
             #![proptest_config(ProptestConfig::with_cases(48))]
 
