@@ -26,6 +26,8 @@
 //! # Ok::<(), dslv_control::ControlError>(())
 //! ```
 
+#![deny(missing_docs)]
+
 mod controller;
 mod error;
 mod metrics;

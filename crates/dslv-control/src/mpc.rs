@@ -621,9 +621,10 @@ impl<'m> Mpc<'m> {
                     return Ok((plan, iterations));
                 }
                 let t1 = elapsed();
-                let t = self.rollout(x0, &trial, targets, false)?;
+                // A trial whose prediction diverges is a rejected step, not an error.
+                let t = self.rollout(x0, &trial, targets, false).ok();
                 plain_pass = elapsed() - t1;
-                if t.cost < current.cost {
+                if let Some(t) = t.filter(|t| t.cost < current.cost) {
                     lambda = (lambda / 4.0).max(1e-7);
                     accepted = Some((trial, trial_bounds, t));
                     break;

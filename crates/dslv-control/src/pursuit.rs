@@ -4,11 +4,13 @@
 
 use std::time::Instant;
 
+use dslv_svr::AnyModel;
 use dslv_types::{CommandMode, VehicleState};
 use serde::{Deserialize, Serialize};
 
 use crate::controller::{
-    ControlStep, Controller, Progress, check_state, non_negative, positive, speed_at,
+    ControlStep, Controller, Progress, check_state, commandable_mode, non_negative, positive,
+    speed_at,
 };
 use crate::error::ControlError;
 use crate::path::Path;
@@ -93,6 +95,38 @@ impl PurePursuit {
             options,
             progress,
         })
+    }
+
+    /// A pure pursuit controller for the vehicle `model` describes: its effective track
+    /// gauge y_l − y_r in place of `options.track_gauge_m` when it is an ICR model (the
+    /// identified slip widens it), the options' gauge otherwise.
+    ///
+    /// Errors: [`ControlError::NotACommandsModel`], [`ControlError::InvalidOption`] for a
+    /// model commanded in track forces (pure pursuit commands belt speeds) or bad options.
+    pub fn for_model(
+        model: &AnyModel,
+        path: Path,
+        options: PursuitOptions,
+    ) -> Result<Self, ControlError> {
+        if commandable_mode(model.as_model())? != CommandMode::Velocity {
+            return Err(ControlError::InvalidOption {
+                field: "model",
+                reason: "pure pursuit commands belt speeds; this model is commanded in track \
+                         forces (use the MPC)"
+                    .into(),
+            });
+        }
+        let track_gauge_m = match model {
+            AnyModel::Icr(icr) => icr.effective_gauge_m(),
+            _ => options.track_gauge_m,
+        };
+        Self::new(
+            path,
+            PursuitOptions {
+                track_gauge_m,
+                ..options
+            },
+        )
     }
 
     /// The options in use.
@@ -190,6 +224,17 @@ mod tests {
         let [l, r] = pp.command(0.0, &pose(2.0, -0.8, 0.0)).expect("step").drive;
         assert!(l.abs().max(r.abs()) <= 0.45 + 1e-12, "{l} {r}");
         assert!(r > l);
+    }
+
+    #[test]
+    fn for_an_icr_model_it_splits_with_the_effective_gauge() {
+        let mut icr = dslv_svr::IcrModel::nominal(1.3, 0.1);
+        icr.y_left_m = 0.9;
+        icr.y_right_m = -0.8;
+        let path = Path::builtin("line", 0.3).expect("line");
+        let pp = PurePursuit::for_model(&AnyModel::Icr(icr), path, PursuitOptions::default())
+            .expect("pp");
+        assert!((pp.options().track_gauge_m - 1.7).abs() < 1e-12);
     }
 
     #[test]
