@@ -358,3 +358,94 @@ fn print_tracking_table() {
         }
     }
 }
+
+/// A force-driven plant with first-order dynamics: forward and yaw accelerations from the
+/// sum and difference of the track forces, linear damping, no sideslip.
+struct ForcePlant;
+
+impl ForcePlant {
+    const MASS_KG: f64 = 500.0;
+    const YAW_INERTIA: f64 = 300.0;
+    const DAMPING_NS_PER_M: f64 = 400.0;
+    const YAW_DAMPING: f64 = 600.0;
+}
+
+impl OneStepModel for ForcePlant {
+    fn kind(&self) -> dslv_svr::ModelKind {
+        dslv_svr::ModelKind::Arx
+    }
+    fn features(&self) -> dslv_svr::FeatureSet {
+        dslv_svr::FeatureSet::Commands
+    }
+    fn command_mode(&self) -> Option<dslv_types::CommandMode> {
+        Some(dslv_types::CommandMode::Torque)
+    }
+    fn sample_interval_s(&self) -> f64 {
+        DT
+    }
+    fn train_fraction(&self) -> f64 {
+        1.0
+    }
+    fn training_data(&self) -> &[dslv_svr::DataFingerprint] {
+        &[]
+    }
+    fn predict_next(&self, s: &VehicleState, f: [f64; 2]) -> VehicleState {
+        let [x, y, th, vx, _, w] = s.to_array();
+        let ax = (f[0] + f[1] - Self::DAMPING_NS_PER_M * vx) / Self::MASS_KG;
+        let aw = ((f[1] - f[0]) * GAUGE_M / 2.0 - Self::YAW_DAMPING * w) / Self::YAW_INERTIA;
+        VehicleState::from_array([
+            x + vx * th.cos() * DT,
+            y + vx * th.sin() * DT,
+            th + w * DT,
+            vx + ax * DT,
+            0.0,
+            w + aw * DT,
+        ])
+    }
+}
+
+/// Torque mode: an ARX model of force commands, identified from a force excitation of a
+/// plant with dynamics, drives that plant around the circle with force commands.
+#[test]
+fn mpc_in_torque_mode_tracks_with_an_arx_model_of_force_commands() {
+    let plant = ForcePlant;
+    let mut seed: u64 = 7;
+    let mut next = || {
+        seed = seed
+            .wrapping_mul(6_364_136_223_846_793_005)
+            .wrapping_add(1_442_695_040_888_963_407);
+        (seed >> 11) as f64 / (1u64 << 53) as f64
+    };
+    let mut s = VehicleState::default();
+    let mut samples = Vec::new();
+    let (mut u, mut hold) = ([0.0, 0.0], 0usize);
+    for k in 0..1500 {
+        if hold == 0 {
+            u = [-40.0 + 200.0 * next(), -40.0 + 200.0 * next()];
+            hold = 10 + (next() * 30.0) as usize;
+        }
+        hold -= 1;
+        samples.push(Sample {
+            t: Seconds(k as f64 * DT),
+            state: s,
+            drive: DriveForces::default(),
+            tracks: None,
+            command: Some(TrackCommand::Forces(DriveForces {
+                left: dslv_types::Newtons(u[0]),
+                right: dslv_types::Newtons(u[1]),
+            })),
+        });
+        s = plant.predict_next(&s, u);
+    }
+    let mut meta = TrajectoryMeta::new(Source::Simulation, "force-excitation");
+    meta.sample_interval = Some(Seconds(DT));
+    let run = Trajectory { meta, samples };
+    let (arx, _) = ArxModel::fit(&[run], FeatureChoice::Commands, 0.7).expect("arx");
+    assert_eq!(arx.command_mode(), Some(dslv_types::CommandMode::Torque));
+    let mut c = mpc(&arx, "circle", true);
+    assert_eq!(c.mode(), dslv_types::CommandMode::Torque);
+    let r = track_on_model(&mut c, &plant, &VehicleState::default(), TIMEOUT_S).expect("track");
+    println!("{}", r.metrics);
+    assert!(r.metrics.completed, "{}", r.metrics);
+    assert!(r.metrics.cross_track_rms_m < 0.1, "{}", r.metrics);
+}
