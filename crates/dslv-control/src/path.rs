@@ -530,6 +530,28 @@ mod tests {
         assert!(c.project(&pose(0.0, 0.0, 0.0), 0.0, 5.0).point.s < 0.1);
     }
 
+    proptest::proptest! {
+        #![proptest_config(proptest::prelude::ProptestConfig::with_cases(64))]
+
+        /// A pose offset by e perpendicular to the survey at arc length s (on a leg or in
+        /// a turn, |e| ≤ 1 m, two thirds of the turns' radius) projects back onto s with
+        /// cross-track e, given a progress hint within a metre behind it.
+        #[test]
+        fn an_offset_pose_projects_back_to_its_point(
+            s in 0.5f64..93.0, e in -1.0f64..1.0, lag in 0.0f64..1.0,
+        ) {
+            let p = Path::builtin("survey", 0.3).expect("survey");
+            let q = p.at(s);
+            let (sin, cos) = q.heading.sin_cos();
+            let pose = pose(q.x - sin * e, q.y + cos * e, q.heading);
+            let proj = p.project(&pose, (s - lag).max(0.0), 3.0);
+            // Inside a turn the foot on the chords moves by up to a sample spacing times
+            // r/(r − e) = 3 at e = 1 m, r = 1.5 m.
+            proptest::prop_assert!((proj.point.s - s).abs() < 3.0 * SAMPLE_SPACING_M, "{proj:?}");
+            proptest::prop_assert!((proj.cross_track - e).abs() < 0.01, "{proj:?}");
+        }
+    }
+
     #[test]
     fn anchoring_rotates_and_translates() {
         let p = Path::builtin("line", 0.3)
