@@ -162,7 +162,8 @@ fn the_disturbance_estimate_removes_the_steady_cross_track_error() {
 fn mpc_tracks_with_arx_and_svr_models_identified_from_excitation() {
     let plant = nominal();
     let run = excitation(&plant, 1200);
-    let (arx, _) = ArxModel::fit(&[run.clone()], FeatureChoice::Commands, 0.7).expect("arx");
+    let (arx, _) =
+        ArxModel::fit(std::slice::from_ref(&run), FeatureChoice::Commands, 0.7).expect("arx");
     let mut config = dslv_svr::TrainConfig::quick();
     config.features = FeatureChoice::Commands;
     config.pso.population = 4;
@@ -193,13 +194,12 @@ fn mpc_commands_respect_the_box_and_rate_limits() {
     let mut prev = [0.0, 0.0];
     for k in 0..3000 {
         let step = c.command(k as f64 * DT, &state).expect("step");
-        for j in 0..2 {
-            let u = step.drive[j];
+        for (j, (u, p)) in step.drive.iter().zip(prev).enumerate() {
             assert!(
-                u >= limits.min[j] - 1e-12 && u <= limits.max[j] + 1e-12,
+                *u >= limits.min[j] - 1e-12 && *u <= limits.max[j] + 1e-12,
                 "{u}"
             );
-            assert!((u - prev[j]).abs() <= limits.max_change[j] + 1e-12 || step.done);
+            assert!((u - p).abs() <= limits.max_change[j] + 1e-12 || step.done);
         }
         if step.done {
             return;
@@ -262,9 +262,12 @@ fn waypoint_file_reads_points_and_optional_speeds() {
     assert!((p.end().heading - std::f64::consts::FRAC_PI_2).abs() < 1e-12);
 }
 
+/// A waypoint file's text, the error it must give, and a phrase of its message.
+type Case = (&'static str, fn(&PathError) -> bool, &'static str);
+
 #[test]
 fn waypoint_file_errors_name_file_and_line() {
-    let cases: [(&str, fn(&PathError) -> bool, &str); 6] = [
+    let cases: [Case; 6] = [
         (
             "x_m,y_m\n0,0\n1,zz\n",
             |e| matches!(e, PathError::BadRow { line: 3, .. }),
@@ -315,4 +318,134 @@ fn waypoint_file_errors_name_file_and_line() {
     let missing = std::path::Path::new("/nonexistent/waypoints.csv");
     let e = Path::from_csv(missing, 0.3).expect_err("missing");
     assert!(matches!(e, PathError::Io { .. }) && e.to_string().contains("waypoints.csv"));
+}
+
+/// The table of docs/control.md: every built-in path, nominal and slipping plant, pure
+/// pursuit and MPC with and without the estimate. Prints only; run with
+/// `cargo test -p dslv-control --test closed_loop -- --ignored --nocapture`.
+#[test]
+#[ignore = "prints the measurement table of docs/control.md"]
+fn print_tracking_table() {
+    let start = VehicleState::default();
+    let model = nominal();
+    println!(
+        "| path, plant | pure pursuit RMS / max [m] | MPC RMS / max [m] | MPC without the estimate RMS / max [m] |"
+    );
+    for name in ["line", "square", "survey", "circle"] {
+        for (label, plant) in [
+            ("nominal", nominal()),
+            ("slip + current", slipping_in_current([0.0, 0.04])),
+        ] {
+            let pp = track_on_model(&mut pursuit(name), &plant, &start, TIMEOUT_S).expect("pp");
+            let on = track_on_model(&mut mpc(&model, name, true), &plant, &start, TIMEOUT_S)
+                .expect("mpc");
+            let off = track_on_model(&mut mpc(&model, name, false), &plant, &start, TIMEOUT_S)
+                .expect("mpc");
+            let cell = |m: &dslv_control::TrackingMetrics| {
+                format!(
+                    "{:.3} / {:.3}{}",
+                    m.cross_track_rms_m,
+                    m.cross_track_max_m,
+                    if m.completed { "" } else { " (not completed)" }
+                )
+            };
+            println!(
+                "| {name}, {label} | {} | {} | {} |",
+                cell(&pp.metrics),
+                cell(&on.metrics),
+                cell(&off.metrics)
+            );
+        }
+    }
+}
+
+/// A force-driven plant with first-order dynamics: forward and yaw accelerations from the
+/// sum and difference of the track forces, linear damping, no sideslip.
+struct ForcePlant;
+
+impl ForcePlant {
+    const MASS_KG: f64 = 500.0;
+    const YAW_INERTIA: f64 = 300.0;
+    const DAMPING_NS_PER_M: f64 = 400.0;
+    const YAW_DAMPING: f64 = 600.0;
+}
+
+impl OneStepModel for ForcePlant {
+    fn kind(&self) -> dslv_svr::ModelKind {
+        dslv_svr::ModelKind::Arx
+    }
+    fn features(&self) -> dslv_svr::FeatureSet {
+        dslv_svr::FeatureSet::Commands
+    }
+    fn command_mode(&self) -> Option<dslv_types::CommandMode> {
+        Some(dslv_types::CommandMode::Torque)
+    }
+    fn sample_interval_s(&self) -> f64 {
+        DT
+    }
+    fn train_fraction(&self) -> f64 {
+        1.0
+    }
+    fn training_data(&self) -> &[dslv_svr::DataFingerprint] {
+        &[]
+    }
+    fn predict_next(&self, s: &VehicleState, f: [f64; 2]) -> VehicleState {
+        let [x, y, th, vx, _, w] = s.to_array();
+        let ax = (f[0] + f[1] - Self::DAMPING_NS_PER_M * vx) / Self::MASS_KG;
+        let aw = ((f[1] - f[0]) * GAUGE_M / 2.0 - Self::YAW_DAMPING * w) / Self::YAW_INERTIA;
+        VehicleState::from_array([
+            x + vx * th.cos() * DT,
+            y + vx * th.sin() * DT,
+            th + w * DT,
+            vx + ax * DT,
+            0.0,
+            w + aw * DT,
+        ])
+    }
+}
+
+/// Torque mode: an ARX model of force commands, identified from a force excitation of a
+/// plant with dynamics, drives that plant around the circle with force commands.
+#[test]
+fn mpc_in_torque_mode_tracks_with_an_arx_model_of_force_commands() {
+    let plant = ForcePlant;
+    let mut seed: u64 = 7;
+    let mut next = || {
+        seed = seed
+            .wrapping_mul(6_364_136_223_846_793_005)
+            .wrapping_add(1_442_695_040_888_963_407);
+        (seed >> 11) as f64 / (1u64 << 53) as f64
+    };
+    let mut s = VehicleState::default();
+    let mut samples = Vec::new();
+    let (mut u, mut hold) = ([0.0, 0.0], 0usize);
+    for k in 0..1500 {
+        if hold == 0 {
+            u = [-40.0 + 200.0 * next(), -40.0 + 200.0 * next()];
+            hold = 10 + (next() * 30.0) as usize;
+        }
+        hold -= 1;
+        samples.push(Sample {
+            t: Seconds(k as f64 * DT),
+            state: s,
+            drive: DriveForces::default(),
+            tracks: None,
+            command: Some(TrackCommand::Forces(DriveForces {
+                left: dslv_types::Newtons(u[0]),
+                right: dslv_types::Newtons(u[1]),
+            })),
+        });
+        s = plant.predict_next(&s, u);
+    }
+    let mut meta = TrajectoryMeta::new(Source::Simulation, "force-excitation");
+    meta.sample_interval = Some(Seconds(DT));
+    let run = Trajectory { meta, samples };
+    let (arx, _) = ArxModel::fit(&[run], FeatureChoice::Commands, 0.7).expect("arx");
+    assert_eq!(arx.command_mode(), Some(dslv_types::CommandMode::Torque));
+    let mut c = mpc(&arx, "circle", true);
+    assert_eq!(c.mode(), dslv_types::CommandMode::Torque);
+    let r = track_on_model(&mut c, &plant, &VehicleState::default(), TIMEOUT_S).expect("track");
+    println!("{}", r.metrics);
+    assert!(r.metrics.completed, "{}", r.metrics);
+    assert!(r.metrics.cross_track_rms_m < 0.1, "{}", r.metrics);
 }
