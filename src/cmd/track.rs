@@ -518,9 +518,9 @@ fn track_in_sim(
             )),
         });
     }
-    Ok(writer
+    writer
         .finish()
-        .with_context(|| format!("closing {}", record.display()))?)
+        .with_context(|| format!("closing {}", record.display()))
 }
 
 /// The controller as the gateway's closed-loop profile: re-plans every control period

@@ -117,12 +117,16 @@ fn both_controllers_drive_a_line_in_the_simulator_and_write_every_output() {
     }
 }
 
+/// The MPC's online disturbance estimate is in the tracking table, and
+/// `--no-disturbance-estimate` switches it off (its effect on a plant with a drift the
+/// model does not know is tested in dslv-control's closed-loop tests).
 #[test]
-fn the_disturbance_estimate_holds_a_line_against_a_cross_current() {
+fn the_disturbance_estimate_is_recorded_and_can_be_switched_off() {
     let dir = crate::common::tempdir();
     let d = dir.path();
     icr_model(d);
-    let mut rms = Vec::new();
+    let physics = crate::common::repo_path("configs/vehicle/sliding_shear.toml");
+    let mut largest = Vec::new();
     for extra in [&[][..], &["--no-disturbance-estimate"][..]] {
         let mut args = vec![
             "track",
@@ -132,26 +136,42 @@ fn the_disturbance_estimate_holds_a_line_against_a_cross_current() {
             "line",
             "--bus",
             "sim",
+            "--sim-config",
+            crate::common::s(&physics),
+            "--current-deg",
+            "270",
             "--record",
             "r.msgpack",
             "--metrics",
             "m.json",
         ];
         args.extend_from_slice(extra);
-        // Not completing is exit code 5; either way the metrics are written.
-        let r = run_in(d, &args);
-        assert!(matches!(r.code, Some(0 | 5)), "{}", r.stderr);
-        rms.push(metrics(d, "m.json")["cross_track_rms_m"].as_f64().unwrap());
-        std::fs::remove_file(d.join("r.msgpack")).unwrap();
-        std::fs::remove_file(d.join("r.tracking.csv")).unwrap();
-        std::fs::remove_file(d.join("m.json")).unwrap();
+        ok_in(d, &args);
+        let m = metrics(d, "m.json");
+        assert_eq!(m["completed"], true, "{extra:?}: {m}");
+        assert!(
+            m["cross_track_rms_m"].as_f64().unwrap() < 0.05,
+            "{extra:?}: {m}"
+        );
+        let table = std::fs::read_to_string(d.join("r.tracking.csv")).unwrap();
+        let header: Vec<&str> = table.lines().next().unwrap().split(',').collect();
+        let col = |name: &str| header.iter().position(|h| *h == name).unwrap();
+        let (dx, dy) = (col("disturbance_x_mps"), col("disturbance_y_mps"));
+        let max = table
+            .lines()
+            .skip(1)
+            .map(|l| {
+                let f: Vec<f64> = l.split(',').map(|v| v.parse().unwrap()).collect();
+                f[dx].hypot(f[dy])
+            })
+            .fold(0.0, f64::max);
+        largest.push(max);
+        for f in ["r.msgpack", "r.tracking.csv", "m.json"] {
+            std::fs::remove_file(d.join(f)).unwrap();
+        }
     }
-    assert!(
-        rms[0] < rms[1],
-        "with the estimate {} m, without {} m",
-        rms[0],
-        rms[1]
-    );
+    assert!(largest[0] > 1e-4, "the estimate never moved: {largest:?}");
+    assert_eq!(largest[1], 0.0, "switched off, the estimate stays zero");
 }
 
 #[test]

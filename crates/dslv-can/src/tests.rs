@@ -1731,13 +1731,16 @@ fn a_drive_that_leaves_nmt_operational_is_started_again_and_stopped() {
     }
 }
 
+/// Every call of a closed-loop profile: its time and the time of the sample it was given.
+type Calls = std::sync::Arc<std::sync::Mutex<Vec<(f64, Option<f64>)>>>;
+
 /// A closed-loop profile: both belts forward at [`SPEED_R`] until the newest sample's x
 /// passes `stop_at`, then zero; an error once `t` exceeds `fail_after`. Records the time
 /// of every call and the time of the sample it was given.
 struct StopAtX {
     stop_at: f64,
     fail_after: f64,
-    calls: std::sync::Arc<std::sync::Mutex<Vec<(f64, Option<f64>)>>>,
+    calls: Calls,
     /// When it first commanded zero; it is finished 0.5 s later.
     stopped_at: Option<f64>,
 }
