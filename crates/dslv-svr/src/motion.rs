@@ -779,6 +779,15 @@ pub(crate) mod tests {
         }
     }
 
+    /// [`tiny_config`] with a 4 × 2 swarm: for the tests that train more than once or
+    /// only count calls.
+    fn micro_config() -> TrainConfig {
+        let mut c = tiny_config();
+        c.pso.population = 4;
+        c.pso.iterations = 2;
+        c
+    }
+
     pub(crate) fn runs() -> Vec<Trajectory> {
         vec![
             skid_steer(160, 0.1, 50.0, 80.0, 0.0),
@@ -988,7 +997,7 @@ pub(crate) mod tests {
                 .num_threads(threads)
                 .build()
                 .unwrap()
-                .install(|| MotionModel::train(&runs(), &tiny_config(), &mut |_| {}).unwrap())
+                .install(|| MotionModel::train(&runs(), &micro_config(), &mut |_| {}).unwrap())
         };
         let (a, ra) = run(1);
         let (b, rb) = run(2);
@@ -1002,7 +1011,7 @@ pub(crate) mod tests {
     #[test]
     fn progress_reports_every_iteration_of_every_model() {
         let mut calls = Vec::new();
-        let cfg = tiny_config();
+        let cfg = micro_config();
         MotionModel::train(&runs(), &cfg, &mut |p| calls.push((p.model, p.iteration))).unwrap();
         assert_eq!(calls.len(), 6 * (cfg.pso.iterations + 1));
         assert_eq!(calls.last(), Some(&(5, cfg.pso.iterations)));
