@@ -174,10 +174,8 @@ fn check_program(p: &DriveProgram, duration_s: f64) -> Result<()> {
 
 /// What the in-process emulated vehicle of `--bus loopback` is built from.
 pub struct Loopback<'a> {
-    /// `--sim-config`.
-    pub sim_config: Option<&'a PathBuf>,
-    /// The scenario whose simulator configuration it uses without `--sim-config`.
-    pub scenario: Option<&'a dslv_sim::Scenario>,
+    /// The simulator configuration of its plant.
+    pub sim: &'a dslv_sim::SimConfig,
     /// `--fault` specs.
     pub faults: &'a [String],
 }
@@ -214,9 +212,8 @@ pub fn run_gateway(
                 .map_err(anyhow::Error::from)
             }
             BusSpec::Loopback => {
-                // The same gateway configuration and scenario as the master's, loaded once.
-                let sim = vehicle::sim_config(loopback.sim_config, loopback.scenario)?;
-                let emu = vehicle::emulated(cfg, &sim, loopback.faults)?;
+                // The same gateway configuration as the master's.
+                let emu = vehicle::emulated(cfg, loopback.sim, loopback.faults)?;
                 let hub = LoopbackHub::new();
                 let gw_bus = hub.endpoint();
                 let emu_bus = hub.endpoint();
@@ -360,9 +357,14 @@ pub fn run(args: Args) -> Result<ExitCode> {
             bar.set_position(((p.t - t0) * 10.0) as u64);
         }
     };
+    // The emulated vehicle's plant, loaded only for the in-process vehicle (a SocketCAN
+    // run has its own, in `dslv emulate` or the real vehicle).
+    let sim = match spec {
+        BusSpec::Loopback => vehicle::sim_config(args.sim_config.as_ref(), scenario.as_ref())?,
+        BusSpec::SocketCan(_) => dslv_sim::SimConfig::default(),
+    };
     let loopback = Loopback {
-        sim_config: args.sim_config.as_ref(),
-        scenario: scenario.as_ref(),
+        sim: &sim,
         faults: &args.faults,
     };
     let report = run_gateway(&spec, &cfg, profile, &opts, &loopback, &mut progress)?;

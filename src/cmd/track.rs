@@ -645,10 +645,8 @@ fn track_on_gateway(
         duration: Some(Seconds(duration)),
     };
     // The loopback vehicle uses the simulator configuration given to `track`.
-    let sim_file = tempfile_config(sim_cfg)?;
     let loopback = crate::cmd::drive::Loopback {
-        sim_config: Some(&sim_file.1),
-        scenario: None,
+        sim: sim_cfg,
         faults: &[],
     };
     let mut progress = |p: dslv_can::DriveProgress| {
@@ -672,40 +670,6 @@ fn track_on_gateway(
         crate::cmd::drive::exit_code(&report.reason),
         report.samples as usize,
     ))
-}
-
-/// The simulator configuration as a temporary TOML file for the loopback emulator
-/// (which loads its plant from a file or a scenario); the directory is removed on drop.
-fn tempfile_config(cfg: &SimConfig) -> Result<(TempDir, PathBuf)> {
-    let dir = TempDir::new()?;
-    let path = dir.0.join("sim.toml");
-    std::fs::write(&path, cfg.to_toml()).with_context(|| format!("writing {}", path.display()))?;
-    Ok((dir, path))
-}
-
-/// A private temporary directory, removed on drop.
-struct TempDir(PathBuf);
-
-impl TempDir {
-    fn new() -> Result<Self> {
-        let base = std::env::temp_dir();
-        for i in 0..100u32 {
-            let p = base.join(format!("dslv-track-{}-{i}", std::process::id()));
-            if std::fs::create_dir(&p).is_ok() {
-                return Ok(Self(p));
-            }
-        }
-        bail!(
-            "could not create a temporary directory in {}",
-            base.display()
-        )
-    }
-}
-
-impl Drop for TempDir {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_dir_all(&self.0);
-    }
 }
 
 /// Writes the per-sample tracking table.

@@ -100,7 +100,11 @@ fn both_controllers_drive_a_line_in_the_simulator_and_write_every_output() {
 
         // The recording is an ordinary trajectory with the commands it sent.
         let info = ok_in(d, &["dataset", "info", &format!("{controller}.msgpack")]);
-        assert!(info.stdout.contains("command"), "{}", info.stdout);
+        assert!(
+            info.stdout.contains("every sample: belt speeds"),
+            "{}",
+            info.stdout
+        );
         let table = std::fs::read_to_string(d.join(format!("{controller}.tracking.csv"))).unwrap();
         let mut lines = table.lines();
         assert!(
