@@ -14,9 +14,10 @@ use dslv_svr::{
 use dslv_types::{Seconds, Trajectory};
 use indicatif::{MultiProgress, ProgressBar, ProgressStyle};
 
+use crate::cmd::track::{ControllerKind, track_on_simulator};
 use crate::report::{
     self, ConfigText, ExperimentResult, GenModel, GenTest, Generalisation, Hyper, MethodResult,
-    RunReport, StagedDir, StateResult, Traces,
+    RunReport, StagedDir, StateResult, Traces, TrackRun, Tracking,
 };
 
 /// The experiments of the paper's section 4, in its order.
@@ -64,7 +65,10 @@ ARX model on a 600 s excitation run (seed 1), and scores their free runs on the 
 three drive programs (on the full-scale vehicle) and on excitation seed 2: position and \
 heading error after 10, 30 and 60 s, beside dead reckoning and persistence, with \
 ground-plane plots.\n\
-5. Saves the datasets (DIR/data) and models (DIR/models) so `dslv evaluate` and \
+5. Tracking: the MPC of `dslv track` on each of those models, and pure pursuit, drive the \
+survey transects (four 20 m legs 3 m apart) on the simulator: cross-track and heading \
+errors, solve times and energy, with the driven paths plotted over the survey.\n\
+6. Saves the datasets (DIR/data) and models (DIR/models) so `dslv evaluate` and \
 `dslv predict` can be re-run on them.\n\n\
 --quick (the default) uses small swarms and takes a few minutes on two cores after the build (about 5 of them train the generalisation section's SVR on 4,200 pairs) (docs/performance.md has the measured times); --paper uses \
 the paper's 500 particles x 50 iterations. The run is written to DIR.partial and renamed \
@@ -214,7 +218,7 @@ pub fn run(args: Args) -> Result<()> {
 
     let bars = MultiProgress::new();
     let overall = bars.add(ProgressBar::new(
-        (EXPERIMENTS.len() * (1 + methods.len()) + 2) as u64,
+        (EXPERIMENTS.len() * (1 + methods.len()) + 3) as u64,
     ));
     overall.set_style(bar_style(
         "{prefix:>10} [{bar:30}] {pos}/{len} {msg} ({elapsed})",
@@ -316,7 +320,12 @@ pub fn run(args: Args) -> Result<()> {
     }
 
     overall.set_message("generalisation: excitation runs");
-    let generalisation = generalisation(mode, args.seed, &bars, &data_dir, &model_dir)?;
+    let (generalisation, gen_models) =
+        generalisation(mode, args.seed, &bars, &data_dir, &model_dir)?;
+    overall.inc(1);
+
+    overall.set_message("tracking: the survey");
+    let tracking = tracking(mode, &bars, &gen_models, &data_dir)?;
     overall.inc(1);
 
     overall.set_message("writing the report");
@@ -332,6 +341,7 @@ pub fn run(args: Args) -> Result<()> {
         configs,
         experiments,
         generalisation: Some(generalisation),
+        tracking: Some(tracking),
     };
     let plot_bar = bars.add(ProgressBar::new_spinner());
     plot_bar.set_prefix("plot");
@@ -388,7 +398,7 @@ fn generalisation(
     bars: &MultiProgress,
     data_dir: &Path,
     model_dir: &Path,
-) -> Result<Generalisation> {
+) -> Result<(Generalisation, Vec<(GenModel, dslv_svr::AnyModel)>)> {
     let exc_s = Seconds(match mode {
         Mode::Tiny => TINY_EXCITATION_S,
         _ => EXCITATION_S,
@@ -508,11 +518,100 @@ fn generalisation(
             free_runs_xy,
         });
     }
-    Ok(Generalisation {
+    let g = Generalisation {
         train_run: format!("excitation seed 1, {} s", exc_s.0),
         train_file: "data/excitation-1.msgpack".into(),
-        models: models.into_iter().map(|(m, _)| m).collect(),
+        models: models.iter().map(|(m, _)| m.clone()).collect(),
         tests: out,
+    };
+    Ok((g, models))
+}
+
+/// Desired speed of the tracking section [m/s] (`dslv track`'s default).
+const TRACK_SPEED_MPS: f64 = 0.25;
+
+/// The tracking section: MPC on each generalisation model, and pure pursuit, along the
+/// survey (`--tiny`: the 20 m line) on the default simulator.
+fn tracking(
+    mode: Mode,
+    bars: &MultiProgress,
+    models: &[(GenModel, dslv_svr::AnyModel)],
+    data_dir: &Path,
+) -> Result<Tracking> {
+    let path_name = if mode == Mode::Tiny { "line" } else { "survey" };
+    let path = dslv_control::Path::builtin(path_name, TRACK_SPEED_MPS)
+        .with_context(|| format!("building the {path_name} path"))?;
+    let cfg = dslv_sim::SimConfig::default();
+    let mut plan: Vec<(
+        String,
+        String,
+        ControllerKind,
+        Option<&dslv_svr::AnyModel>,
+        Option<String>,
+    )> = models
+        .iter()
+        .map(|(m, model)| {
+            (
+                format!("mpc on {}", m.label),
+                format!("mpc-{}", m.label),
+                ControllerKind::Mpc,
+                Some(model),
+                Some(m.model_file.clone()),
+            )
+        })
+        .collect();
+    plan.push((
+        "pure pursuit".into(),
+        "pure-pursuit".into(),
+        ControllerKind::PurePursuit,
+        None,
+        None,
+    ));
+    let mut runs = Vec::new();
+    let mut tracked_path = path.clone();
+    for (label, key, kind, model, model_file) in plan {
+        let bar = bars.add(ProgressBar::new((path.length() * 10.0).round() as u64));
+        bar.set_style(bar_style("{prefix:>10} [{bar:30}] {pos}/{len} dm {msg}"));
+        bar.set_prefix("track");
+        bar.set_message(format!("{label} along the {path_name}"));
+        let record = data_dir.join(format!("track-{key}.msgpack"));
+        let t0 = Instant::now();
+        let run = track_on_simulator(&cfg, kind, model, &path, TRACK_SPEED_MPS, &record, &bar)
+            .with_context(|| format!("tracking the {path_name} with {label}"))?;
+        bar.finish_and_clear();
+        tracked_path = run.path.clone();
+        runs.push(TrackRun {
+            label,
+            model_file,
+            record_file: format!("data/track-{key}.msgpack"),
+            metrics: run.metrics,
+            seconds: t0.elapsed().as_secs_f64(),
+            driven_xy: run.driven_xy,
+        });
+    }
+    let path_xy = (0..=400)
+        .map(|i| {
+            let p = tracked_path.at(tracked_path.length() * f64::from(i) / 400.0);
+            (p.x, p.y)
+        })
+        .collect();
+    Ok(Tracking {
+        path: path_name.into(),
+        path_length_m: path.length(),
+        speed_mps: TRACK_SPEED_MPS,
+        conditions: format!(
+            "the full-scale vehicle of `dslv_sim::SimConfig::default()`, `soil.shear_model = \
+             \"{}\"`, {} N current towards {}°",
+            // The config's own spelling (`soil.shear_model = "..."`).
+            serde_json::to_value(cfg.soil.shear_model)
+                .ok()
+                .and_then(|v| v.as_str().map(str::to_string))
+                .unwrap_or_else(|| "unknown".into()),
+            cfg.water.current_force_n,
+            cfg.water.current_direction_deg
+        ),
+        path_xy,
+        runs,
     })
 }
 

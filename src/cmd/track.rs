@@ -40,7 +40,8 @@ pub enum ControllerKind {
 }
 
 impl ControllerKind {
-    fn name(self) -> &'static str {
+    /// The controller's name in metrics and reports (`mpc`, `pure-pursuit`).
+    pub fn name(self) -> &'static str {
         match self {
             Self::Mpc => "mpc",
             Self::PurePursuit => "pure-pursuit",
@@ -158,16 +159,16 @@ struct Log {
 
 /// The controller with the things it is built from, made once the start pose is known
 /// (the path is relative to it).
-struct Steering {
+struct Steering<'m> {
     kind: ControllerKind,
-    model: Option<&'static AnyModel>,
+    model: Option<&'m AnyModel>,
     path: Path,
     mpc: MpcOptions,
     pursuit: PursuitOptions,
 }
 
-impl Steering {
-    fn build(&self, start: &VehicleState) -> Result<Box<dyn Controller + Send>> {
+impl<'m> Steering<'m> {
+    fn build(&self, start: &VehicleState) -> Result<Box<dyn Controller + Send + 'm>> {
         let path = self.path.anchored(start);
         Ok(match self.kind {
             ControllerKind::Mpc => {
@@ -425,6 +426,72 @@ pub fn run(args: Args) -> Result<ExitCode> {
     }
 }
 
+/// One closed-loop run on the in-process simulator, as `dslv reproduce` runs it.
+pub struct SimTrackRun {
+    /// The run's metrics.
+    pub metrics: TrackingMetrics,
+    /// The path as tracked (anchored at the start pose).
+    pub path: Path,
+    /// Where the vehicle went, one point per control period.
+    pub driven_xy: Vec<(f64, f64)>,
+}
+
+/// Tracks `path` (built for the desired `speed` [m/s]) on the simulator `cfg` with `kind`
+/// (MPC on `model`, or pure pursuit on the simulator's track gauge) with the default
+/// options of `dslv track --bus sim`, recording to `record` (and its tracking table beside
+/// it); `bar` counts decimetres of the path.
+pub fn track_on_simulator(
+    cfg: &SimConfig,
+    kind: ControllerKind,
+    model: Option<&AnyModel>,
+    path: &Path,
+    speed: f64,
+    record: &FsPath,
+    bar: &ProgressBar,
+) -> Result<SimTrackRun> {
+    let (mode, period) = drive_mode(kind, model)?;
+    let period = (period * 1e6).round() / 1e6;
+    let mpc = MpcOptions {
+        control_period_s: period,
+        ..MpcOptions::default()
+    };
+    let pursuit = PursuitOptions {
+        track_gauge_m: cfg.tracks.centre_distance_m,
+        ..PursuitOptions::default()
+    };
+    let steering = Steering {
+        kind,
+        model,
+        path: path.clone(),
+        mpc,
+        pursuit,
+    };
+    let duration = 2.0 * path.length() / speed.max(1e-3) + 60.0;
+    let log = Mutex::new(Log {
+        metrics: Some(MetricsRecorder::new(
+            kind.name(),
+            path.name(),
+            path.length(),
+        )),
+        ..Log::default()
+    });
+    track_in_sim(cfg, &steering, mode, period, duration, record, &log, bar)?;
+    let log = log
+        .into_inner()
+        .map_err(|_| anyhow::anyhow!("the tracking log was poisoned"))?;
+    let metrics = log
+        .metrics
+        .as_ref()
+        .map(MetricsRecorder::finish)
+        .context("no metrics were recorded")?;
+    write_table(&tracking_table_path(record), &log.rows)?;
+    Ok(SimTrackRun {
+        metrics,
+        path: log.path.unwrap_or_else(|| path.clone()),
+        driven_xy: log.rows.iter().map(|r| (r.x, r.y)).collect(),
+    })
+}
+
 /// Records one control step.
 fn note(log: &Mutex<Log>, sample: &Sample, step: &ControlStep) {
     let Ok(mut log) = log.lock() else {
@@ -453,7 +520,7 @@ fn note(log: &Mutex<Log>, sample: &Sample, step: &ControlStep) {
 #[allow(clippy::too_many_arguments)]
 fn track_in_sim(
     cfg: &SimConfig,
-    steering: &Steering,
+    steering: &Steering<'_>,
     mode: CommandMode,
     period: f64,
     duration: f64,
@@ -526,7 +593,7 @@ fn track_in_sim(
 /// The controller as the gateway's closed-loop profile: re-plans every control period
 /// from the newest sample and holds the command in between.
 struct TrackingProfile {
-    steering: Steering,
+    steering: Steering<'static>,
     controller: Option<Box<dyn Controller + Send>>,
     mode: CommandMode,
     period: f64,
@@ -603,7 +670,7 @@ fn track_on_gateway(
     args: &Args,
     scenario: Option<&dslv_sim::Scenario>,
     sim_cfg: &SimConfig,
-    steering: Steering,
+    steering: Steering<'static>,
     mode: CommandMode,
     period: f64,
     duration: f64,

@@ -13,6 +13,7 @@ mod output;
 mod paper;
 pub mod plot;
 mod tables;
+mod tracking;
 
 use std::fs;
 use std::path::Path;
@@ -23,6 +24,7 @@ use dslv_types::Trajectory;
 use doc::{Figure, render_html, render_markdown};
 pub use generalisation::{GenModel, GenTest, Generalisation};
 pub use output::StagedDir;
+pub use tracking::{TrackRun, Tracking};
 
 /// Everything a `dslv reproduce` run measured.
 #[derive(Clone, Debug)]
@@ -50,6 +52,8 @@ pub struct RunReport {
     pub experiments: Vec<ExperimentResult>,
     /// Models trained on an excitation run, scored on runs they never saw.
     pub generalisation: Option<Generalisation>,
+    /// The models steering the vehicle along a survey in closed loop.
+    pub tracking: Option<Tracking>,
 }
 
 /// A configuration, as the report prints it.
@@ -192,7 +196,19 @@ pub fn write(dir: &Path, run: &RunReport, progress: &mut dyn FnMut(&str)) -> Res
             });
         }
     }
-    let blocks = tables::document(run, figures, gen_figures);
+    let mut track_figures = Vec::new();
+    if let Some(t) = &run.tracking {
+        let (stem, caption, spec) = tracking::figure_spec(t);
+        progress(&stem);
+        let svg_markup = plot::render(&spec, &plots, &stem)?;
+        track_figures.push(Figure {
+            caption,
+            svg: format!("plots/{stem}.svg"),
+            png: format!("plots/{stem}.png"),
+            svg_markup,
+        });
+    }
+    let blocks = tables::document(run, figures, gen_figures, track_figures);
     let title = "dslv reproduce: the seed paper's section 4 on our virtual prototype";
     write_file(&dir.join("report.md"), &render_markdown(&blocks))?;
     write_file(&dir.join("report.html"), &render_html(title, &blocks))?;
@@ -312,6 +328,7 @@ pub(crate) mod testing {
                 methods: vec![method("paper"), method("default")],
             }],
             generalisation: None,
+            tracking: None,
         }
     }
 }

@@ -15,6 +15,7 @@ pub fn document(
     run: &RunReport,
     figures: Vec<Vec<Figure>>,
     generalisation_figures: Vec<Figure>,
+    tracking_figures: Vec<Figure>,
 ) -> Vec<Block> {
     let mut b = vec![Block::Heading(
         1,
@@ -49,6 +50,9 @@ pub fn document(
     }
     if let Some(g) = &run.generalisation {
         b.extend(super::generalisation::blocks(g, generalisation_figures));
+    }
+    if let Some(t) = &run.tracking {
+        b.extend(super::tracking::blocks(t, tracking_figures));
     }
     b.push(Block::Heading(2, "Configuration and version".into()));
     b.push(Block::List(vec![

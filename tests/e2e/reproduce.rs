@@ -146,9 +146,41 @@ fn reproduce_tiny_writes_a_complete_report_with_datasets_and_models() {
             "{h} s table"
         );
     }
+    // The tracking section (`--tiny`: the 20 m line): MPC on each generalisation model
+    // and pure pursuit, each with its recording and tracking table, one row each, and one
+    // ground-plane plot.
+    assert!(
+        md.contains("Tracking: the models steer the vehicle along a survey"),
+        "{md}"
+    );
+    assert!(md.contains("plots/tracking.svg"), "the tracking plot");
+    for key in ["mpc-svr", "mpc-icr", "mpc-arx", "pure-pursuit"] {
+        let record = out.join(format!("data/track-{key}.msgpack"));
+        let t = dslv_types::Trajectory::read(&record).expect("the tracking recording reads");
+        assert!(t.len() > 100, "{key}: {} samples", t.len());
+        assert!(
+            out.join(format!("data/track-{key}.tracking.csv")).is_file(),
+            "{key} tracking table"
+        );
+    }
+    let row = |label: &str| {
+        md.lines()
+            .find(|l| l.starts_with(&format!("| `{label}` |")))
+            .unwrap_or_else(|| panic!("no tracking row for {label}:\n{md}"))
+            .to_string()
+    };
+    // The ICR model's MPC follows a straight line closely whatever the soil model.
+    let icr: Vec<String> = row("mpc on icr")
+        .split('|')
+        .map(|c| c.trim().to_string())
+        .collect();
+    assert_eq!(icr[2], "yes", "mpc on icr completes the line: {icr:?}");
+    let rms: f64 = icr[4].parse().expect("cross-track RMS");
+    assert!(rms < 0.2, "mpc on icr: cross-track RMS {rms} m");
+    row("pure pursuit");
     assert_eq!(
         html.matches("<svg").count(),
-        15 + held_out.len(),
+        16 + held_out.len(),
         "every plot inline in the HTML"
     );
 

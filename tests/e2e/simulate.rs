@@ -55,6 +55,16 @@ fn scenario_run_writes_msgpack_and_csv_and_prints_a_summary() {
     assert!(csv.contains("t_s,x_m,y_m,theta_rad,vx_mps,vy_mps,omega_radps,f_left_n,f_right_n"));
     let back = Trajectory::read(dir.path().join("run.csv")).expect("csv reads back");
     assert_eq!(back.len(), 21);
+    // The sample times are written without float noise (k·0.1 s summed in f64 would give
+    // 0.30000000000000004, 1.9000000000000001): each is the shortest decimal of k/10, as
+    // the csv writer prints floats ("0.0", "0.1", …, "2.0").
+    let times: Vec<&str> = csv
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').next().expect("t_s column"))
+        .collect();
+    let expected: Vec<String> = (0..=20).map(|k| format!("{:?}", k as f64 / 10.0)).collect();
+    assert_eq!(times, expected, "t_s column of the CSV");
 }
 
 #[test]
