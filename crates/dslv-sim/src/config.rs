@@ -83,10 +83,9 @@ pub struct TrackParameters {
     /// Calibration factor on the lateral (sideways) component of the soil's shear force on
     /// the shoes, like RecurDyn's track "lateral friction factor": 1 is the soil's own
     /// isotropic Mohr–Coulomb strength; smaller values model shoes that skid sideways more
-    /// easily than the soil's strength allows, a calibration, not soil physics. Default
-    /// 0.025, calibrated with `soil.shear_model = "displacement"` so that the seed's
-    /// constant drives give a helical path as in its Figure 10a (see docs/simulator.md);
-    /// use 1 with `shear_model = "sliding_velocity"`.
+    /// easily than the soil's strength allows, a calibration, not soil physics. Default 1
+    /// (no calibration). The displacement model's Figure 10a calibration was 0.025
+    /// (`configs/vehicle/displacement.toml`, docs/simulator.md).
     pub lateral_shear_factor: f64,
 }
 
@@ -102,7 +101,7 @@ impl Default for TrackParameters {
             sprocket_radius_m: 0.15,
             internal_resistance_n: 5.0,
             internal_damping_n_per_mps: 10.0,
-            lateral_shear_factor: 0.025,
+            lateral_shear_factor: 1.0,
         }
     }
 }
@@ -112,13 +111,15 @@ impl Default for TrackParameters {
 #[serde(rename_all = "snake_case")]
 pub enum ShearModel {
     /// Janosi–Hanamoto on the belt-carried shear-displacement vector j, directed against j,
-    /// with no unloading (the model the datasets were made with; the default until the
-    /// default physics are switched with regenerated datasets, docs/simulator.md).
-    #[default]
+    /// with no unloading (the default before issue 14; kept selectable, with
+    /// `tracks.lateral_shear_factor` 0.025 for its Figure 10 calibration:
+    /// `configs/vehicle/displacement.toml`).
     Displacement,
     /// Against each contact point's sliding velocity (Wong's skid-steering theory, Chrono
     /// SCM), magnitude from Janosi–Hanamoto on the element's accumulated slip path, with
     /// Wong's unloading–reloading rule (`soil.shear_unloading_ratio`) when the slip reverses.
+    /// The default.
+    #[default]
     SlidingVelocity,
 }
 
@@ -154,7 +155,7 @@ pub struct SoilParameters {
     /// Default 0.05, by analogy with RecurDyn's sinkage ratio for the
     /// normal direction (the seed gives no shear value).
     pub shear_unloading_ratio: f64,
-    /// How the shear acts on a belt element (see [`ShearModel`]). Default `displacement`.
+    /// How the shear acts on a belt element (see [`ShearModel`]). Default `sliding_velocity`.
     pub shear_model: ShearModel,
     /// Relative standard deviation of the soil strength (c and tan φ) over the seafloor;
     /// 0 = homogeneous. Drawn on a grid of `variation_cell_m` cells from `--seed`.
@@ -187,7 +188,7 @@ impl SoilParameters {
             shear_modulus_m: 0.025,
             sinkage_ratio: 0.05,
             shear_unloading_ratio: 0.05,
-            shear_model: ShearModel::Displacement,
+            shear_model: ShearModel::SlidingVelocity,
             strength_variation: 0.0,
             variation_cell_m: 0.5,
         }
@@ -212,7 +213,7 @@ impl SoilParameters {
             shear_modulus_m: 0.02,
             sinkage_ratio: 0.05,
             shear_unloading_ratio: 0.05,
-            shear_model: ShearModel::Displacement,
+            shear_model: ShearModel::SlidingVelocity,
             strength_variation: 0.0,
             variation_cell_m: 0.5,
         }

@@ -1,7 +1,8 @@
 //! The virtual prototype of the deep-sea tracked vehicle (DSLV): a top-down rapier2d
 //! multibody (hull plus two rows of ground-contact shoe bodies) driven through two belts,
-//! on a terramechanics force field (Bekker pressure–sinkage, Janosi–Hanamoto shear on a
-//! belt-carried shear displacement, compaction resistance, a scaled lateral shear),
+//! on a terramechanics force field (Bekker pressure–sinkage, Janosi–Hanamoto shear against
+//! each contact point's sliding velocity with Wong's unloading–reloading rule, compaction
+//! resistance),
 //! with quadratic hydrodynamic drag and a constant current force. It replaces the seed
 //! paper's RecurDyn model (sections 4.1–4.2); see docs/simulator.md for the model,
 //! conventions and validation. Besides the paper's scenarios it generates seeded
@@ -26,6 +27,8 @@ mod excitation;
 mod run;
 mod scenario;
 mod simulator;
+#[cfg(test)]
+mod steady_turn;
 #[cfg(test)]
 mod validation;
 

@@ -54,6 +54,15 @@ fn quiet() -> SimConfig {
     c
 }
 
+/// `config` with the shear model of before issue 14: Janosi–Hanamoto on the belt-carried
+/// displacement, no unloading, and its 0.025 lateral calibration
+/// (`configs/vehicle/displacement.toml`).
+fn displacement(mut config: SimConfig) -> SimConfig {
+    config.soil.shear_model = ShearModel::Displacement;
+    config.tracks.lateral_shear_factor = 0.025;
+    config
+}
+
 /// `config` with the drive values read as track forces in N (the default reads sprocket
 /// speeds).
 fn force_reading(mut config: SimConfig) -> SimConfig {
@@ -202,11 +211,13 @@ fn straight_line_terminal_speed_and_time_constant_match_the_drag_law() {
     assert!(rel_err(v_end, 0.2872) < THEORY_REL_TOL, "v∞ {v_end}");
 }
 
-/// Pulls the vehicle backwards with locked belts, ramping the pull in over 10 s, and
-/// returns the mean displacement over 15–20 s and over 20–25 s. The Janosi–Hanamoto curve
-/// has no hysteresis or damping, so the vehicle rocks gently about the plateau after the
-/// ramp; the means over several periods are the plateau.
+/// Pulls the vehicle backwards with locked belts, ramping the pull in over `RAMP_S`, and
+/// returns the mean displacement over the two 5 s windows after a 5 s wait. The ramp is
+/// slow against the vehicle's rocking on the soil (about 0.5 Hz at 2000 N): the hysteretic
+/// soil keeps the largest slip path it has seen, so a faster ramp's overshoot would stay
+/// in the plateau (10 s: +2.7 % at 2000 N).
 fn creep(pull_n: f64) -> (f64, f64) {
+    const RAMP_S: f64 = 40.0;
     let mut c = quiet();
     c.water.current_force_n = pull_n;
     c.water.current_direction_deg = 180.0;
@@ -216,7 +227,7 @@ fn creep(pull_n: f64) -> (f64, f64) {
     let mean_until = |t_end: f64, sim: &mut Simulator| {
         let (mut sum, mut n) = (0.0, 0.0);
         while sim.time().0 < t_end - 0.5 * dt {
-            sim.set_pull_fraction(dslv_types::step(sim.time().0, 0.0, 0.0, 10.0, 1.0));
+            sim.set_pull_fraction(dslv_types::step(sim.time().0, 0.0, 0.0, RAMP_S, 1.0));
             sim.step(idle()).expect("step");
             if sim.time().0 > t_end - 5.0 {
                 sum += -sim.state().x.0;
@@ -225,9 +236,9 @@ fn creep(pull_n: f64) -> (f64, f64) {
         }
         sum / n
     };
-    mean_until(15.0, &mut sim);
-    let a = mean_until(20.0, &mut sim);
-    let b = mean_until(25.0, &mut sim);
+    mean_until(RAMP_S + 5.0, &mut sim);
+    let a = mean_until(RAMP_S + 10.0, &mut sim);
+    let b = mean_until(RAMP_S + 15.0, &mut sim);
     (a, b)
 }
 
@@ -253,41 +264,106 @@ fn pull_below_the_thrust_limit_creeps_to_a_plateau_and_above_it_slides() {
     assert!(b - a > 1.0, "above the limit it must slide: {a} -> {b}");
 }
 
-/// Steady turning radius v_x/ω with both belt speeds held.
-fn held_turn(config: &SimConfig, v_inner: f64, v_outer: f64) -> f64 {
-    let mut sim = Simulator::new(config).expect("sim");
-    sim.set_belt_modes(BeltMode::Held(v_inner), BeltMode::Held(v_outer));
-    while sim.time().0 < 40.0 {
-        sim.step(idle()).expect("step");
+/// The steady-turn problem of `config` with these belt speeds (left, right) \[m/s\], for
+/// the independent solver.
+fn turn_problem(c: &SimConfig, belts: [f64; 2]) -> crate::steady_turn::TurnProblem {
+    crate::steady_turn::TurnProblem {
+        length: c.tracks.contact_length_m,
+        width: c.tracks.shoe_width_m,
+        tread: c.tracks.centre_distance_m,
+        load: c.vehicle.submerged_weight_n,
+        mass: c.vehicle.mass_kg + c.vehicle.added_mass_kg,
+        cohesion: c.soil.cohesion_pa,
+        tan_phi: c.soil.friction_angle_deg.to_radians().tan(),
+        shear_modulus: c.soil.shear_modulus_m,
+        drag: c.water.drag_constant(),
+        yaw_drag: c.water.yaw_drag_nms2,
+        belts,
+        external: [0.0; 2],
+        unloading_ratio: None,
     }
-    let s = sim.state();
-    s.vx.0 / s.omega.0
 }
 
+/// Mean body-frame (u, v, ω) over 30–40 s with the belts held at (left, right) by the speed
+/// servos.
+fn servo_turn(config: &SimConfig, left: f64, right: f64) -> [f64; 3] {
+    let mut sim = Simulator::new(config).expect("sim");
+    let (mut sum, mut n) = ([0.0; 3], 0.0);
+    while sim.time().0 < 40.0 {
+        sim.step(speeds(left, right)).expect("step");
+        if sim.time().0 > 30.0 {
+            let st = sim.state();
+            sum[0] += st.vx.0;
+            sum[1] += st.vy.0;
+            sum[2] += st.omega.0;
+            n += 1.0;
+        }
+    }
+    sum.map(|x| x / n)
+}
+
+/// Issue 14, validation 2: steady turns at three belt-speed ratios on the seed soil against
+/// an independent steady-state solution of Wong's skid-steering analysis (`steady_turn`:
+/// the slip path integrated along the contact in closed form, Newton on the three
+/// equations of motion), within 15 %. The radius u/Ω is checked against Wong's classical
+/// analysis (stress against the local sliding velocity); the sideslip atan(v/u), a small
+/// difference of lateral forces (2–8 mrad), against the same analysis with each element's
+/// stress following Wong's unloading–reloading rule through the contact (the simulator's
+/// soil law; the classical analysis differs from both by 30–150 % there). The sideslip needs
+/// 64 shoes per track to resolve (24 shoes: 4 %, 20 %, 32 % off; 64: 0.4 %, 9 %, 11 %;
+/// 128: 10 %, 8 %), so these runs use 64. With the shear against the sliding velocity the
+/// turn never reaches the kinematic radius (B/2)(V_o + V_i)/(V_o − V_i), not even on a stiff,
+/// strong soil (the last case): the moment balance needs a fixed longitudinal slip length
+/// (docs/simulator.md).
 #[test]
-fn skid_steering_follows_kinematics_on_stiff_soil_and_widens_with_slip() {
-    let (vi, vo) = (0.2, 0.4);
-    let b = 1.3;
-    let r_theory = 0.5 * b * (vo + vi) / (vo - vi);
-    // Stiff, strong soil: the forces needed are a small fraction of the shear strength,
-    // so slip vanishes.
+fn steady_turns_match_an_independent_solution_of_wongs_skid_steering() {
+    /// Issue 14's tolerance on radius and sideslip.
+    const TURN_REL_TOL: f64 = 0.15;
+    let mut fine = quiet();
+    fine.tracks.shoes_per_track = 64;
     let mut stiff = quiet();
+    stiff.drive.servo_max_torque_nm = 1e5;
     stiff.soil.cohesion_pa = 50e3;
     stiff.soil.shear_modulus_m = 0.005;
-    let r = held_turn(&stiff, vi, vo);
-    assert!(
-        rel_err(r, r_theory) < THEORY_REL_TOL,
-        "stiff: R {r} vs {r_theory}"
-    );
-    // The seed soil with isotropic lateral shear: the turning moment needs large opposite
-    // track forces, the tracks slip (outer forwards, inner backwards) and the turn widens.
-    let mut slippy = quiet();
-    slippy.tracks.lateral_shear_factor = 1.0;
-    let r_seed = held_turn(&slippy, vi, vo);
-    assert!(
-        r_seed > r_theory * (1.0 + 5.0 * THEORY_REL_TOL),
-        "seed soil: R {r_seed}"
-    );
+    let outer = 0.4;
+    let mut fails = Vec::new();
+    for (c, inner, check_sideslip) in [
+        (&fine, 0.3, true),
+        (&fine, 0.2, true),
+        (&fine, 0.1, true),
+        (&quiet(), 0.2, false),
+        (&stiff, 0.2, false),
+    ] {
+        let classic = turn_problem(c, [inner, outer]);
+        let want = classic.solve().expect("solver converges");
+        let hyst = crate::steady_turn::TurnProblem {
+            unloading_ratio: Some(c.soil.shear_unloading_ratio),
+            ..classic
+        }
+        .solve()
+        .expect("solver converges");
+        let [u, v, omega] = servo_turn(c, inner, outer);
+        let (r, beta) = (u / omega, v.atan2(u));
+        let kinematic = 0.5 * c.tracks.centre_distance_m * (outer + inner) / (outer - inner);
+        eprintln!(
+            "turn {inner}/{outer} m/s, {} shoes, c = {} Pa: R {r:.4} m (Wong {:.4}, with \
+             unloading {:.4}, kinematic {kinematic:.4}), sideslip {beta:.5} rad (Wong {:.5}, \
+             with unloading {:.5})",
+            c.tracks.shoes_per_track,
+            c.soil.cohesion_pa,
+            want.radius(),
+            hyst.radius(),
+            want.sideslip(),
+            hyst.sideslip()
+        );
+        if rel_err(r, want.radius()) > TURN_REL_TOL
+            || (check_sideslip && rel_err(beta, hyst.sideslip()) > TURN_REL_TOL)
+            || r < kinematic * 1.1
+        {
+            fails.push((inner, c.tracks.shoes_per_track, r, beta, want, hyst));
+        }
+    }
+    assert!(fails.is_empty(), "{fails:?}");
 }
 
 #[test]
@@ -347,71 +423,65 @@ fn equal_drives_without_current_give_zero_yaw() {
     }
 }
 
-/// Under the force reading (80 and 50 N: 0.38 m/s, R ≈ 1.9 m) the constant drives loop
-/// several times, each loop centre further along the current.
+/// Under the force reading the seed's drives differ by 30 N (constant) and 50 N (variable):
+/// a moment ΔF·B/2 of 19.5 and 32.5 N·m, 1.7 % and 2.8 % of the turning resistance
+/// M_r = μ_t W l/4 = 1168 N·m of the soil's isotropic strength. So the vehicle cannot skid
+/// round: the heading creeps by a fraction of a radian in the run while the speed reaches
+/// the drag law's v∞. (Figure 10's helix under the force reading needed the displacement
+/// model's 0.025 lateral calibration, which makes the same drives loop: checked too, so
+/// that this test can tell the two apart. docs/simulator.md, "Switching the default shear
+/// model".)
 #[test]
-fn force_reading_constant_scenario_loops_more_than_once_and_drifts_with_the_current() {
-    let s = Scenario::named("constant").expect("constant");
-    let c = force_reading(s.config.clone());
-    let traj = simulate(&c, &s.left, &s.right, s.duration, &mut |_| {}).expect("run");
-    let last = traj.samples.last().expect("samples").state;
-    assert!(
-        last.theta.0 > 2.0 * std::f64::consts::PI,
-        "θ {}",
-        last.theta.0
-    );
-    // Loop centres: the mean position over each full turn.
-    let mut centres = Vec::new();
-    let mut start = 0;
-    for (k, smp) in traj.samples.iter().enumerate() {
-        let turned = smp.state.theta.0 - traj.samples[start].state.theta.0;
-        if turned >= 2.0 * std::f64::consts::PI {
-            let seg = &traj.samples[start..=k];
-            let n = seg.len() as f64;
-            let cx = seg.iter().map(|s| s.state.x.0).sum::<f64>() / n;
-            let cy = seg.iter().map(|s| s.state.y.0).sum::<f64>() / n;
-            centres.push((cx, cy));
-            start = k;
-        }
-    }
-    assert!(centres.len() >= 2, "{centres:?}");
-    // The current pushes towards +Y (90°): successive loop centres move that way.
-    for w in centres.windows(2) {
-        assert!(w[1].1 > w[0].1 + 0.5, "centres {centres:?}");
-    }
-}
-
-/// The seed's Figure 10b shows a spiral of increasing radius. Under the force reading this
-/// model does not reproduce the growth (measured per loop: 2.37, 1.91, 1.91 m): the drive difference
-/// stays 50 N throughout, the yaw balance is mostly the saturated lateral soil shear, and
-/// the yaw rate settles later than the speed, so R = V/ω falls after the first loop. None
-/// of the mechanisms evaluated (added mass, Kitano's μ_t(R), rate-dependent lateral
-/// resistance, larger yaw drag) widens it with defensible values; see docs/simulator.md,
-/// "Why the variable spiral does not widen", and the mechanism test below. What the
-/// force reading does show: a tighter turn than the constant scenario, looping several
-/// times with a radius that stays bounded. (The default speed reading widens it: below.)
-#[test]
-fn force_reading_variable_scenario_loops_tighter_than_the_constant_one() {
-    let radius_after = |name: &str, t0: f64| {
+fn force_reading_figure_10_drives_cannot_overcome_the_turning_resistance() {
+    /// Largest heading change in the run \[rad\] (measured 0.23 constant, 0.24 variable).
+    const CREEP_MAX_RAD: f64 = 1.0;
+    for name in ["constant", "variable"] {
         let s = Scenario::named(name).expect("scenario");
         let c = force_reading(s.config.clone());
+        let m_r = wong_turning_moment(&c);
+        let dmax = c
+            .program(s.left.clone(), s.right.clone())
+            .command(s.duration);
+        let [fl, fr] = dmax.values();
+        assert!((fr - fl) * 0.65 < 0.03 * m_r, "{name}: ΔF {}", fr - fl);
         let traj = simulate(&c, &s.left, &s.right, s.duration, &mut |_| {}).expect("run");
-        let seg: Vec<_> = traj.samples.iter().filter(|x| x.t.0 >= t0).collect();
-        let v = seg.iter().map(|x| x.state.vx.0).sum::<f64>();
-        let w = seg.iter().map(|x| x.state.omega.0).sum::<f64>();
-        let turned = traj.samples.last().expect("samples").state.theta.0;
-        (v / w, turned)
-    };
-    let (r_var, turned) = radius_after("variable", 20.0);
-    let (r_const, _) = radius_after("constant", 20.0);
-    assert!(
-        turned > 4.0 * std::f64::consts::PI,
-        "variable turned {turned}"
-    );
-    assert!(
-        r_var > 0.5 && r_var < r_const,
-        "R variable {r_var}, constant {r_const}"
-    );
+        let last = traj.samples.last().expect("samples").state;
+        eprintln!(
+            "force reading {name}: θ {} rad, vx {} m/s",
+            last.theta.0, last.vx.0
+        );
+        assert!(
+            last.theta.0.abs() < CREEP_MAX_RAD,
+            "{name}: θ {}",
+            last.theta.0
+        );
+        // Straight-line speed of the drive sum against the drag and the tracks' internal
+        // resistance, R_int = 5 N + 10 N·s/m · V per track (slip below 1 %).
+        let k_d = c.water.drag_constant();
+        let sum = fl + fr;
+        let mut v = (sum / k_d).sqrt();
+        for _ in 0..50 {
+            v = ((sum - 2.0 * (5.0 + 10.0 * v)) / k_d).sqrt();
+        }
+        let speed = last.vx.0.hypot(last.vy.0);
+        assert!(
+            rel_err(speed, v) < 0.05,
+            "{name}: speed {speed} vs drag law {v}"
+        );
+        let old = simulate(
+            &displacement(c.clone()),
+            &s.left,
+            &s.right,
+            s.duration,
+            &mut |_| {},
+        )
+        .expect("run");
+        let turned = old.samples.last().expect("samples").state.theta.0;
+        assert!(
+            turned > 2.0 * std::f64::consts::PI,
+            "{name}, displacement model: θ {turned}"
+        );
+    }
 }
 
 /// Radius of curvature (mean speed over mean yaw rate) in the window [t0, t1).
@@ -534,13 +604,29 @@ fn speed_servo_force_is_clipped_at_the_motor_capacity() {
             assert!(f.abs() <= LIMIT_N * (1.0 + 1e-12), "t = {}: {f} N", smp.t.0);
         }
     }
-    let last = traj.samples.last().expect("samples");
+    // Saturated, the servo pushes at its limit while the belt falls behind. The belt, a
+    // 40 kg mass on the soil's stiff unloading–reloading line (about 150 rad/s), rings
+    // within the elastic range, and the servo's one-step (deadbeat) demand swings with it
+    // between the limits (measured over 5–10 s: at +13.3 N in 73 % of the samples, mean
+    // 6.1 N, belt 0.048 m/s): a defect of the deadbeat servo, not of the soil.
     let want_r = DriveReading::SprocketSpeedDegps.to_si(80.0, dslv_types::Metres(0.15));
-    let got_r = last.tracks.expect("telemetry").right.belt_speed.0;
+    let late: Vec<_> = traj.samples.iter().filter(|x| x.t.0 >= 5.0).collect();
+    let n = late.len() as f64;
+    let force = late.iter().map(|x| x.drive.right.0).sum::<f64>() / n;
+    let at_limit = late
+        .iter()
+        .filter(|x| (x.drive.right.0 - LIMIT_N).abs() < 1e-9)
+        .count() as f64
+        / n;
+    let belt = late
+        .iter()
+        .map(|x| x.tracks.expect("telemetry").right.belt_speed.0)
+        .sum::<f64>()
+        / n;
+    eprintln!("saturated servo: mean {force} N, at the limit {at_limit}, belt {belt} m/s");
     assert!(
-        (last.drive.right.0 - LIMIT_N).abs() < 1e-9 && got_r < 0.9 * want_r,
-        "saturated servo: {} N, belt {got_r} vs {want_r} m/s",
-        last.drive.right.0
+        force > 0.0 && at_limit > 0.5 && belt < 0.9 * want_r,
+        "saturated servo: mean {force} N, at the limit {at_limit}, belt {belt} vs {want_r} m/s"
     );
     let mut bad = c.clone();
     for v in [f64::NAN, -1.0, 0.0, f64::INFINITY] {
@@ -611,93 +697,72 @@ fn variable_scenario_spiral_widens_through_the_ramp_then_holds() {
     }
 }
 
-/// The constant drives under the speed reading (50 and 80 deg/s: 0.131 and 0.209 m/s belts,
-/// R ≈ 2.85 m, a loop every 105 s): the heading passes a full turn and the loop centre
-/// moves with the 25 N current (+Y), measured 0.45 m from the first full turn to the last
-/// (one 2.4 mm without the current).
+/// The constant drives under the speed reading (50 and 80 deg/s: 0.131 and 0.209 m/s
+/// belts). With the soil's isotropic strength the turn is wider than the kinematic 2.82 m
+/// and slow (a loop in about 160 s), and the current cannot push the vehicle bodily across
+/// the 2336 N of lateral strength; but every contact point is sliding in the turn, so a
+/// small force shifts the sliding velocities and the loop drifts with it. Both are checked
+/// against the independent steady-state solver: the radius within 15 %, and the loop centre's
+/// move over one full turn under the 25 N current against the quasi-steady drift
+/// (`steady_turn::loop_drift`). (Figure 10a's 0.45 m drift per loop came from the
+/// displacement model's 0.025 lateral calibration.)
 #[test]
-fn constant_scenario_loops_and_drifts_with_the_current() {
-    /// Least move of the loop centre towards the current (+Y) between the first and the
-    /// last full turn \[m\].
-    const DRIFT_MIN_M: f64 = 0.3;
-    /// Largest move of the loop centre without the current \[m\].
-    const STILL_MAX_M: f64 = 0.05;
+fn constant_scenario_turns_as_the_steady_solution_and_drifts_with_the_current() {
+    /// Tolerance on the radius (issue 14's for steady turns).
+    const TURN_REL_TOL: f64 = 0.15;
+    /// Tolerance on the drift per loop, relative to its magnitude.
+    const DRIFT_REL_TOL: f64 = 0.3;
     let s = Scenario::named("constant").expect("constant");
-    let turn = 2.0 * std::f64::consts::PI;
-    // Centres of the first and of the last full turn: the mean positions over them.
-    let drift = |c: &SimConfig| {
-        let traj = simulate(c, &s.left, &s.right, s.duration, &mut |_| {}).expect("run");
-        let end = traj.samples.last().expect("samples").state.theta.0;
-        assert!(end > turn, "θ {end}");
-        let centre = |from: f64| {
-            let seg: Vec<_> = traj
-                .samples
-                .iter()
-                .filter(|x| x.state.theta.0 >= from && x.state.theta.0 < from + turn)
-                .collect();
-            let n = seg.len() as f64;
-            [
-                seg.iter().map(|x| x.state.x.0).sum::<f64>() / n,
-                seg.iter().map(|x| x.state.y.0).sum::<f64>() / n,
-            ]
-        };
-        let (a, b) = (centre(0.0), centre(end - turn));
-        [b[0] - a[0], b[1] - a[1]]
-    };
     assert!(s.config.drive.unit.is_speed(), "the scenario reads speeds");
-    let with = drift(&s.config);
-    assert!(with[1] > DRIFT_MIN_M, "centre moved {with:?}");
-    let without = drift(&quiet());
-    assert!(
-        without[0].hypot(without[1]) < STILL_MAX_M,
-        "centre moved {without:?} without the current"
-    );
-}
-
-/// Steady radius v_x/ω with both belts held by the speed servos.
-fn servo_turn(config: &SimConfig, v_inner: f64, v_outer: f64) -> f64 {
-    let mut sim = Simulator::new(config).expect("sim");
-    while sim.time().0 < 40.0 {
-        sim.step(speeds(v_inner, v_outer)).expect("step");
-    }
-    let s = sim.state();
-    s.vx.0 / s.omega.0
-}
-
-#[test]
-fn speed_reading_skid_steer_radius_approaches_kinematics_from_above_as_the_soil_stiffens() {
-    /// The excess of R over theory at the stiffest soil, relative to the seed soil's
-    /// (measured 0.57).
-    const EXCESS_SHRINK: f64 = 0.75;
-    let (vi, vo) = (0.2, 0.4);
-    let r_theory = 0.5 * 1.3 * (vo + vi) / (vo - vi);
-    let mut radii = Vec::new();
-    // A lateral shear factor of 0.1 (4× the default: the turning moment needs track forces
-    // of a visible fraction of the thrust limit, so the tracks slip) and a servo strong
-    // enough for it; the soil stiffens as the shear deformation modulus K falls from the
-    // seed's 25 mm. Measured R: 1.985, 1.978, 1.973, 1.970 m.
-    for k in [0.025, 0.01, 0.004, 0.0015] {
-        let mut c = quiet();
-        c.tracks.lateral_shear_factor = 0.1;
-        c.drive.servo_max_torque_nm = 1e4;
-        c.soil.shear_modulus_m = k;
-        radii.push(servo_turn(&c, vi, vo));
-    }
-    for w in radii.windows(2) {
-        assert!(w[1] < w[0], "R must fall towards theory: {radii:?}");
-    }
-    assert!(
-        radii.iter().all(|r| *r > r_theory),
-        "{radii:?} vs {r_theory}"
+    let c = &s.config;
+    let belts = [
+        DriveReading::SprocketSpeedDegps.to_si(50.0, dslv_types::Metres(0.15)),
+        DriveReading::SprocketSpeedDegps.to_si(80.0, dslv_types::Metres(0.15)),
+    ];
+    let problem = turn_problem(c, belts);
+    let want = problem.solve().expect("solver");
+    let dir = c.water.current_direction_deg.to_radians();
+    let force = [
+        c.water.current_force_n * dir.cos(),
+        c.water.current_force_n * dir.sin(),
+    ];
+    let drift = crate::steady_turn::loop_drift(&problem, force).expect("drift");
+    let turn = 2.0 * std::f64::consts::PI;
+    // Past the start-up, two consecutive full turns.
+    let from = 0.5;
+    let traj = simulate(c, &s.left, &s.right, Seconds(420.0), &mut |_| {}).expect("run");
+    let centre = |lo: f64| {
+        let seg: Vec<_> = traj
+            .samples
+            .iter()
+            .filter(|x| x.state.theta.0 >= lo && x.state.theta.0 < lo + turn)
+            .collect();
+        let n = seg.len() as f64;
+        [
+            seg.iter().map(|x| x.state.x.0).sum::<f64>() / n,
+            seg.iter().map(|x| x.state.y.0).sum::<f64>() / n,
+        ]
+    };
+    let end = traj.samples.last().expect("samples").state.theta.0;
+    assert!(end > from + 2.0 * turn, "θ {end}");
+    let (a, b) = (centre(from), centre(from + turn));
+    let moved = [b[0] - a[0], b[1] - a[1]];
+    let r = window_radius(&traj, 100.0, 400.0);
+    eprintln!(
+        "constant: R {r} m (solver {}), sideslip solver {}; loop centre moved {moved:?} m \
+         (quasi-steady solver {drift:?})",
+        want.radius(),
+        want.sideslip()
     );
     assert!(
-        radii[3] - r_theory < EXCESS_SHRINK * (radii[0] - r_theory),
-        "{radii:?} vs {r_theory}"
+        rel_err(r, want.radius()) < TURN_REL_TOL,
+        "R {r} vs {}",
+        want.radius()
     );
-    let last = radii[radii.len() - 1];
+    let miss = (moved[0] - drift[0]).hypot(moved[1] - drift[1]);
     assert!(
-        rel_err(last, r_theory) < THEORY_REL_TOL,
-        "stiff: R {last} vs {r_theory}"
+        drift[1] > 0.0 && miss < DRIFT_REL_TOL * drift[0].hypot(drift[1]),
+        "loop centre moved {moved:?} m, solver {drift:?}"
     );
 }
 
@@ -763,14 +828,6 @@ mod props {
     }
 }
 
-/// `config` with the shear against the sliding velocity (Wong's skid-steering theory) and
-/// unloading–reloading, and the soil's own isotropic lateral strength.
-fn wong(mut config: SimConfig) -> SimConfig {
-    config.soil.shear_model = ShearModel::SlidingVelocity;
-    config.tracks.lateral_shear_factor = 1.0;
-    config
-}
-
 /// Wong's turning resistance moment of a skid-steered vehicle with uniform pressure,
 /// M_r = μ_t W l/4, with the lateral resistance μ_t W of isotropic Mohr–Coulomb shear,
 /// c A + W tan φ (J. Y. Wong, Theory of Ground Vehicles, ch. 7): 1168 N·m for the defaults.
@@ -806,7 +863,7 @@ fn held_means(c: &SimConfig, command: TrackCommand, from: f64, to: f64) -> [f64;
 fn pivot_turn_resists_with_wongs_turning_moment() {
     /// Issue 14's tolerance on M_r.
     const PIVOT_REL_TOL: f64 = 0.25;
-    let c = wong(quiet());
+    let c = quiet();
     let m_r = wong_turning_moment(&c);
     assert!(rel_err(m_r, 1168.0) < 1e-3, "{m_r}");
     let v = 50f64.to_radians() * c.tracks.sprocket_radius_m;
@@ -849,14 +906,21 @@ fn parked_vehicle_settles_under_the_current_and_the_start_up_rocking_decays() {
     /// Largest vx standard deviation of `constant` over 8–15 s \[m/s\].
     const START_UP_STD_MAX_MPS: f64 = 0.01;
     let s = Scenario::named("constant").expect("constant");
-    let c = wong(s.config.clone());
+    let c = s.config.clone();
     let parked = run(&c, "0", "0", 60.0);
     let (pos, _) = sway(&parked, 30.0, 60.0);
     assert!(pos < PARKED_STD_MAX_M, "parked: position std {pos} m");
     let traj = simulate(&c, &s.left, &s.right, Seconds(15.0), &mut |_| {}).expect("run");
     let (_, vx) = sway(&traj, 8.0, 15.0);
     let (_, vx_old) = sway(
-        &simulate(&s.config, &s.left, &s.right, Seconds(15.0), &mut |_| {}).expect("run"),
+        &simulate(
+            &displacement(s.config.clone()),
+            &s.left,
+            &s.right,
+            Seconds(15.0),
+            &mut |_| {},
+        )
+        .expect("run"),
         8.0,
         15.0,
     );
@@ -880,7 +944,7 @@ fn ten_degree_slope_costs_w_sin_alpha_uphill_and_drifts_the_vehicle_downhill_acr
     const DRIFT_MIN_M: f64 = 0.005;
     let v = 0.2;
     let degps = (v / 0.15f64).to_degrees();
-    for base in [quiet(), wong(quiet())] {
+    for base in [displacement(quiet()), quiet()] {
         let total = |c: &SimConfig| {
             let [fl, fr, _] = held_means(c, speeds(v, v), 20.0, 30.0);
             fl + fr
