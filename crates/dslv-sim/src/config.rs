@@ -338,6 +338,73 @@ impl Default for DriveParameters {
     }
 }
 
+/// Each track's drive motor and reducer (seed paper, section 2): the limits of the speed
+/// controller that holds the sprocket speed under the `sprocket_speed_degps` reading. Its
+/// force on the belt is limited by the sprocket torque (`drive.servo_max_torque_nm`) and by
+/// the power the motor delivers at the sprocket: |F| ≤ η P / |V| at belt speed V.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct MotorParameters {
+    /// Rated shaft power of each track's motor \[W\]. Default 450 (seed: 450 W brushless
+    /// motors, full scale; the seed gives none for the prototype, which keeps this value).
+    pub rated_power_w: f64,
+    /// Supply voltage \[V\]. Default 110 (seed). Recorded only: the seed gives no motor
+    /// constants (torque per ampere, winding resistance), so it sets no limit here.
+    pub voltage_v: f64,
+    /// Reduction ratio of the spur-gear reducer, motor turns per sprocket turn. Default 160
+    /// (seed: 1:160). Sets the motor speed the sensors' encoder sees.
+    pub reduction_ratio: f64,
+    /// Efficiency from the motor shaft to the sprocket (reducer, seals, oil in the
+    /// housing), in (0, 1]. Default 0.6, the middle of the seed's 50–70 %.
+    pub efficiency: f64,
+}
+
+impl Default for MotorParameters {
+    fn default() -> Self {
+        Self {
+            rated_power_w: 450.0,
+            voltage_v: 110.0,
+            reduction_ratio: 160.0,
+            efficiency: 0.6,
+        }
+    }
+}
+
+impl MotorParameters {
+    /// The power the motor delivers at the sprocket, η P \[W\] (270 W by default).
+    pub fn sprocket_power_w(&self) -> f64 {
+        self.efficiency * self.rated_power_w
+    }
+}
+
+/// What the vehicle's sensors add to the recorded trajectory: Gaussian noise (drawn from the
+/// run's `seed`) on the pose and velocities, and the sprocket encoders' quantisation. All
+/// zero by default (the trajectory is the truth). The noise is added to the samples
+/// `simulate` records, not to the physics or to [`crate::Simulator::state`].
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SensorParameters {
+    /// Standard deviation of the position fix, each ground axis \[m\]. Default 0.
+    pub position_sigma_m: f64,
+    /// Standard deviation of the heading \[rad\]. Default 0.
+    pub heading_sigma_rad: f64,
+    /// Standard deviation of the body-frame speeds vx and vy \[m/s\]. Default 0.
+    pub speed_sigma_mps: f64,
+    /// Standard deviation of the yaw rate \[rad/s\]. Default 0.
+    pub yaw_rate_sigma_radps: f64,
+    /// Counts per motor revolution of each motor's encoder (0: the exact sprocket angle).
+    /// The recorded sprocket angle is the whole counts times 2π/(counts ×
+    /// `motor.reduction_ratio`). Default 0.
+    pub encoder_counts_per_rev: u32,
+}
+
+impl SensorParameters {
+    /// True when every sigma is 0 and the encoder is exact.
+    pub fn is_exact(&self) -> bool {
+        self == &Self::default()
+    }
+}
+
 /// Time integration and output sampling.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -397,6 +464,10 @@ pub struct SimConfig {
     pub water: WaterParameters,
     /// Reading of the drive values.
     pub drive: DriveParameters,
+    /// The drive motors and reducers.
+    pub motor: MotorParameters,
+    /// Sensor noise and quantisation of the recorded trajectory.
+    pub sensors: SensorParameters,
     /// Step and sampling.
     pub integration: IntegrationParameters,
     /// The ground's slope.
@@ -632,6 +703,21 @@ impl SimConfig {
         non_negative("water.current_speed_mps", w.current_speed_mps)?;
         non_negative("water.yaw_drag_nms2", w.yaw_drag_nms2)?;
         positive("drive.servo_max_torque_nm", self.drive.servo_max_torque_nm)?;
+        let n = &self.sensors;
+        non_negative("sensors.position_sigma_m", n.position_sigma_m)?;
+        non_negative("sensors.heading_sigma_rad", n.heading_sigma_rad)?;
+        non_negative("sensors.speed_sigma_mps", n.speed_sigma_mps)?;
+        non_negative("sensors.yaw_rate_sigma_radps", n.yaw_rate_sigma_radps)?;
+        let m = &self.motor;
+        positive("motor.rated_power_w", m.rated_power_w)?;
+        positive("motor.voltage_v", m.voltage_v)?;
+        positive("motor.reduction_ratio", m.reduction_ratio)?;
+        check(
+            "motor.efficiency",
+            m.efficiency,
+            m.efficiency > 0.0 && m.efficiency <= 1.0,
+            "a ratio in (0, 1]",
+        )?;
         let i = &self.integration;
         check(
             "integration.dt_ms",
@@ -768,6 +854,38 @@ mod tests {
         assert!(e.to_string().contains("sample_interval_s"), "{e}");
         let e = SimConfig::from_toml("[drive]\nunit = \"furlongs\"\n").expect_err("unit");
         assert!(e.to_string().contains("furlongs"), "{e}");
+        for key in [
+            "rated_power_w",
+            "voltage_v",
+            "reduction_ratio",
+            "efficiency",
+        ] {
+            for bad in ["-1.0", "0.0", "nan", "inf"] {
+                let e = SimConfig::from_toml(&format!("[motor]\n{key} = {bad}\n"))
+                    .expect_err("bad motor value");
+                assert!(
+                    e.to_string().contains(&format!("motor.{key}")),
+                    "{key} {bad}: {e}"
+                );
+            }
+        }
+        for key in [
+            "position_sigma_m",
+            "heading_sigma_rad",
+            "speed_sigma_mps",
+            "yaw_rate_sigma_radps",
+        ] {
+            for bad in ["-1.0", "nan", "inf"] {
+                let e = SimConfig::from_toml(&format!("[sensors]\n{key} = {bad}\n"))
+                    .expect_err("bad sigma");
+                assert!(
+                    e.to_string().contains(&format!("sensors.{key}")),
+                    "{key} {bad}: {e}"
+                );
+            }
+        }
+        let e = SimConfig::from_toml("[motor]\nefficiency = 1.5\n").expect_err("η > 1");
+        assert!(e.to_string().contains("(0, 1]"), "{e}");
         for bad in ["-1.0", "0.0", "nan", "inf"] {
             let text =
                 format!("[drive]\nunit = \"sprocket_speed_degps\"\nservo_max_torque_nm = {bad}\n");
@@ -837,6 +955,7 @@ mod tests {
         assert_eq!(proto.tracks, want.tracks);
         assert_eq!(proto.water, want.water);
         assert_eq!(proto.drive, want.drive);
+        assert_eq!(proto.motor, want.motor);
         let seed = SimConfig::load(&root.join("soil/seed.toml")).expect("seed.toml");
         assert_eq!(seed.soil, SoilParameters::seed());
         let deep = SimConfig::load(&root.join("soil/deep_sea.toml")).expect("deep_sea.toml");

@@ -33,8 +33,9 @@ mod steady_turn;
 mod validation;
 
 pub use config::{
-    DriveParameters, IntegrationParameters, ShearModel, SimConfig, SoilParameters,
-    TerrainParameters, TrackParameters, VehicleParameters, WaterParameters,
+    DriveParameters, IntegrationParameters, MotorParameters, SensorParameters, ShearModel,
+    SimConfig, SoilParameters, TerrainParameters, TrackParameters, VehicleParameters,
+    WaterParameters,
 };
 pub use error::SimError;
 pub use excitation::{Generator, ManoeuvreWeights, Multisine, RandomSteps};

@@ -1,8 +1,12 @@
 //! Whole runs: drive expressions in, a sampled trajectory out.
 
+use rand::SeedableRng;
+use rand::rngs::Xoshiro256PlusPlus;
+use rand_distr::{Distribution, StandardNormal};
+
 use dslv_types::{DriveExpr, Sample, Seconds, Source, Trajectory, TrajectoryMeta};
 
-use crate::config::SimConfig;
+use crate::config::{SensorParameters, SimConfig};
 use crate::error::SimError;
 use crate::simulator::Simulator;
 
@@ -17,7 +21,9 @@ use crate::simulator::Simulator;
 /// the speed servos, and a sample records the forces the servos apply. Each sample also
 /// records that step's command in SI (`Sample::command`: belt speeds in m/s under the
 /// speed reading, forces in N under the others). `progress`
-/// receives the fraction done (0..=1) after each sample. The metadata carries the config
+/// receives the fraction done (0..=1) after each sample. With `config.sensors` set, the
+/// samples hold what the sensors measured (noise drawn from `config.seed`, encoder
+/// quantisation), the physics being unchanged. The metadata carries the config
 /// as TOML and the seed; `scenario` is left empty for the caller to fill.
 ///
 /// Errors: invalid config or duration, non-finite drive values, divergence.
@@ -79,7 +85,8 @@ pub fn simulate_each(
             })
         }
     };
-    let sample = |sim: &Simulator, t: f64| -> Result<Sample, SimError> {
+    let mut sensors = Sensors::new(config);
+    let mut sample = |sim: &Simulator, t: f64| -> Result<Sample, SimError> {
         let c = command(t)?;
         let drive = sim.forces_for(c);
         if !drive.is_finite() {
@@ -89,13 +96,13 @@ pub fn simulate_each(
                 right: drive.right.0,
             });
         }
-        Ok(Sample {
+        Ok(sensors.measure(Sample {
             t: Seconds(t),
             state: sim.state(),
             drive,
             tracks: Some(sim.tracks()),
             command: Some(c),
-        })
+        }))
     };
     on_sample(&sample(&sim, 0.0)?, if n_samples == 0 { 1.0 } else { 0.0 })?;
     let mut step = 0u64;
@@ -110,6 +117,67 @@ pub fn simulate_each(
         )?;
     }
     Ok(())
+}
+
+/// The sensors between the simulator's truth and the recorded samples: Gaussian noise from a
+/// generator seeded by the run's seed, and the encoders' quantisation.
+struct Sensors {
+    p: SensorParameters,
+    /// Sprocket angle of one encoder count \[rad\] (0: exact).
+    count_rad: f64,
+    rng: Xoshiro256PlusPlus,
+}
+
+impl Sensors {
+    /// Distinguishes the sensor stream from other draws made from the same seed.
+    const STREAM: u64 = 0x5E45_0125_0000_0001;
+
+    fn new(config: &SimConfig) -> Self {
+        let p = config.sensors.clone();
+        let count_rad = if p.encoder_counts_per_rev > 0 {
+            2.0 * std::f64::consts::PI
+                / (f64::from(p.encoder_counts_per_rev) * config.motor.reduction_ratio)
+        } else {
+            0.0
+        };
+        Self {
+            p,
+            count_rad,
+            rng: Xoshiro256PlusPlus::seed_from_u64(config.seed ^ Self::STREAM),
+        }
+    }
+
+    fn noise(&mut self, sigma: f64) -> f64 {
+        if sigma > 0.0 {
+            let z: f64 = StandardNormal.sample(&mut self.rng);
+            sigma * z
+        } else {
+            0.0
+        }
+    }
+
+    /// What the sensors report for the true `sample`.
+    fn measure(&mut self, mut sample: Sample) -> Sample {
+        if self.p.is_exact() {
+            return sample;
+        }
+        let st = &mut sample.state;
+        st.x.0 += self.noise(self.p.position_sigma_m);
+        st.y.0 += self.noise(self.p.position_sigma_m);
+        st.theta.0 += self.noise(self.p.heading_sigma_rad);
+        st.vx.0 += self.noise(self.p.speed_sigma_mps);
+        st.vy.0 += self.noise(self.p.speed_sigma_mps);
+        st.omega.0 += self.noise(self.p.yaw_rate_sigma_radps);
+        if self.count_rad > 0.0
+            && let Some(t) = sample.tracks.as_mut()
+        {
+            for tr in [&mut t.left, &mut t.right] {
+                let a = tr.sprocket_angle.0;
+                tr.sprocket_angle.0 = (a / self.count_rad).trunc() * self.count_rad;
+            }
+        }
+        sample
+    }
 }
 
 /// The time of the sample after `step` steps of `dt` \[s\], rounded to the nanosecond so

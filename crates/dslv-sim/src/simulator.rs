@@ -13,7 +13,7 @@
 //! steady turning it reproduces Wong's j_x = (u − Ωy − V_t)(l/2 − x)/V_t and
 //! j_y = \[v(l/2 − x) + Ω(l²/4 − x²)/2\]/V_t exactly at the stations.
 
-use rapier2d::prelude::{
+use rapier2d_f64::prelude::{
     FixedJointBuilder, MassProperties, MultibodyJointSet, PhysicsWorld, RigidBodyBuilder,
     RigidBodyHandle, Vector,
 };
@@ -162,6 +162,8 @@ struct Derived {
     belt_mass: f64,
     sprocket_radius: f64,
     servo_max_force: f64,
+    /// The motor's power at the sprocket, η P \[W\].
+    servo_max_power: f64,
     internal_coulomb: f64,
     internal_viscous: f64,
     drag_constant: f64,
@@ -225,7 +227,7 @@ impl std::fmt::Debug for Simulator {
 }
 
 fn v2(x: f64, y: f64) -> Vector {
-    Vector::new(x as f32, y as f32)
+    Vector::new(x, y)
 }
 
 /// Rotates a body-frame vector into the ground frame.
@@ -286,6 +288,7 @@ impl Derived {
             belt_mass: t.belt_mass_kg,
             sprocket_radius: t.sprocket_radius_m,
             servo_max_force: cfg.drive.servo_max_torque_nm / t.sprocket_radius_m,
+            servo_max_power: cfg.motor.sprocket_power_w(),
             internal_coulomb: t.internal_resistance_n,
             internal_viscous: t.internal_damping_n_per_mps,
             drag_constant: cfg.water.drag_constant(),
@@ -414,17 +417,30 @@ impl Derived {
         }
     }
 
-    /// The speed servo's sprocket force \[N\]: the force that takes the belt from `v_old` to
-    /// `target` \[m/s\] in one step through the belt update of `Simulator::advance`
-    /// (implicit viscous part), given the step's soil traction \[N\], clipped to the
-    /// motor's capacity ±`servo_max_force`.
+    /// The speed controller's sprocket force \[N\]: the force that takes the belt from
+    /// `v_old` to `target` \[m/s\] in one step through the belt update of
+    /// `Simulator::advance` (implicit viscous part), given the step's soil traction \[N\],
+    /// clipped to the motor's capacity (`Derived::motor_force_limit`).
     fn servo_force(&self, v_old: f64, target: f64, traction: f64) -> f64 {
         let h = 0.5 * self.dt * self.internal_viscous / self.belt_mass;
         let coulomb = self.internal_coulomb * smooth_sign(v_old);
         let exact = self.belt_mass / self.dt * (target * (1.0 + h) - v_old * (1.0 - h))
             + coulomb
             + traction;
-        exact.clamp(-self.servo_max_force, self.servo_max_force)
+        let limit = self.motor_force_limit(v_old);
+        exact.clamp(-limit, limit)
+    }
+
+    /// The largest belt force \[N\] the motor and reducer can apply at belt speed `v`
+    /// \[m/s\]: the sprocket torque limit over the sprocket radius, and the sprocket power
+    /// η P over |v| (the motor's constant-power range; motoring and braking alike).
+    fn motor_force_limit(&self, v: f64) -> f64 {
+        let power = if v != 0.0 {
+            self.servo_max_power / v.abs()
+        } else {
+            f64::INFINITY
+        };
+        self.servo_max_force.min(power)
     }
 
     /// Factor on the soil strength at ground point (x, y): bilinear value noise.
@@ -456,7 +472,7 @@ impl Simulator {
         let t = &config.tracks;
         let mut world = PhysicsWorld::new();
         world.gravity = Vector::ZERO;
-        world.integration_parameters.dt = d.dt as f32;
+        world.integration_parameters.dt = d.dt;
         world.integration_parameters.num_solver_iterations = config.integration.solver_iterations;
 
         let n_shoes = 2 * d.n;
@@ -478,8 +494,8 @@ impl Simulator {
                 .can_sleep(false)
                 .additional_mass_properties(MassProperties::new(
                     Vector::ZERO,
-                    hull_mass as f32,
-                    hull_inertia as f32,
+                    hull_mass,
+                    hull_inertia,
                 )),
         );
         let mut shoes = Vec::with_capacity(n_shoes);
@@ -492,8 +508,8 @@ impl Simulator {
                         .translation(v2(x, y))
                         .additional_mass_properties(MassProperties::new(
                             Vector::ZERO,
-                            shoe_mass as f32,
-                            shoe_inertia as f32,
+                            shoe_mass,
+                            shoe_inertia,
                         )),
                 );
                 joints.insert(
@@ -591,18 +607,10 @@ impl Simulator {
             .and_then(|l| self.world.multibody_joints.get_multibody(l.multibody))
             .map(|m| m.generalized_velocity());
         match gv {
-            Some(g) if g.len() >= 3 => (
-                [p.x as f64, p.y as f64],
-                [g[0] as f64, g[1] as f64],
-                g[2] as f64,
-            ),
+            Some(g) if g.len() >= 3 => ([p.x, p.y], [g[0], g[1]], g[2]),
             _ => {
                 let v = b.linvel();
-                (
-                    [p.x as f64, p.y as f64],
-                    [v.x as f64, v.y as f64],
-                    b.angvel() as f64,
-                )
+                ([p.x, p.y], [v.x, v.y], b.angvel())
             }
         }
     }
@@ -621,10 +629,12 @@ impl Simulator {
     /// constraint with a force limit (a RecurDyn velocity motion on the sprocket joint,
     /// behind a motor of finite torque): each step a servo applies the sprocket force that
     /// brings its belt exactly to the commanded speed at the step's end through the belt
-    /// equation m_b dV/dt = F − R_int(V) − F_traction, clipped to
-    /// ±`drive.servo_max_torque_nm` / `tracks.sprocket_radius_m`. While the limit is not
-    /// reached the belt runs at the commanded speed; at the limit it accelerates as the
-    /// force-driven belt does.
+    /// equation m_b dV/dt = F − R_int(V) − F_traction, clipped to the motor's capacity at
+    /// the belt speed V of the step's start: the torque limit
+    /// ±`drive.servo_max_torque_nm` / `tracks.sprocket_radius_m` and the power limit
+    /// ±`motor.efficiency` · `motor.rated_power_w` / |V|. While no limit is reached the belt
+    /// runs at the commanded speed; at a limit it accelerates as the force-driven belt does.
+    /// Force commands are applied as given.
     ///
     /// Errors: [`SimError::NonFiniteDrive`] for NaN or infinite forces or speeds;
     /// [`SimError::Diverged`] when the state leaves the finite, physical range.
@@ -816,7 +826,7 @@ impl Simulator {
         if gravity != [0.0, 0.0] {
             hull.add_force(v2(gravity[0], gravity[1]), false);
         }
-        hull.add_torque(yaw_drag as f32, false);
+        hull.add_torque(yaw_drag, false);
 
         self.world.step();
         self.steps += 1;
@@ -826,7 +836,7 @@ impl Simulator {
         }
 
         let (_, vel_new, omega_new) = self.hull_kinematics();
-        let new_angle = self.world.bodies[self.hull].rotation().angle() as f64;
+        let new_angle = self.world.bodies[self.hull].rotation().angle();
         let mut dtheta = new_angle - self.last_angle;
         if dtheta > std::f64::consts::PI {
             dtheta -= 2.0 * std::f64::consts::PI;
@@ -978,12 +988,12 @@ impl Simulator {
         let vel = [c * u - s * v, s * u + c * v];
         let hull_pos = self.world.bodies[self.hull].translation();
         self.world.bodies[self.hull].set_linvel(v2(vel[0], vel[1]), false);
-        self.world.bodies[self.hull].set_angvel(omega as f32, false);
+        self.world.bodies[self.hull].set_angvel(omega, false);
         for h in &self.shoes {
             let p = self.world.bodies[*h].translation() - hull_pos;
-            let pv = [vel[0] - omega * p.y as f64, vel[1] + omega * p.x as f64];
+            let pv = [vel[0] - omega * p.y, vel[1] + omega * p.x];
             self.world.bodies[*h].set_linvel(v2(pv[0], pv[1]), false);
-            self.world.bodies[*h].set_angvel(omega as f32, false);
+            self.world.bodies[*h].set_angvel(omega, false);
         }
         let link = self
             .world
@@ -994,9 +1004,9 @@ impl Simulator {
             && let Some(m) = self.world.multibody_joints.get_multibody_mut(l.multibody)
         {
             let mut g = m.generalized_velocity_mut();
-            g[0] = vel[0] as f32;
-            g[1] = vel[1] as f32;
-            g[2] = omega as f32;
+            g[0] = vel[0];
+            g[1] = vel[1];
+            g[2] = omega;
         }
         self.prev_vel = vel;
         self.prev_omega = omega;
@@ -1039,10 +1049,10 @@ impl Simulator {
             .map(|h| {
                 let b = &self.world.bodies[*h];
                 let p = b.translation();
-                let r = [p.x as f64 - p0[0], p.y as f64 - p0[1]];
+                let r = [p.x - p0[0], p.y - p0[1]];
                 let pv = [v[0] - w * r[1], v[1] + w * r[0]];
-                let m = b.mass() as f64;
-                let i = b.mass_properties().effective_angular_inertia() as f64;
+                let m = b.mass();
+                let i = b.mass_properties().effective_angular_inertia();
                 0.5 * m * (pv[0] * pv[0] + pv[1] * pv[1]) + 0.5 * i * w * w
             })
             .sum();

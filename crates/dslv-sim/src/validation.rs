@@ -319,10 +319,14 @@ fn servo_turn(config: &SimConfig, left: f64, right: f64) -> [f64; 3] {
 fn steady_turns_match_an_independent_solution_of_wongs_skid_steering() {
     /// Issue 14's tolerance on radius and sideslip.
     const TURN_REL_TOL: f64 = 0.15;
-    let mut fine = quiet();
+    // The solver holds the belts at their speeds: a motor strong enough for that (the
+    // default 270 W at the sprocket limits the 0.4 m/s outer track to 675 N).
+    let mut strong = quiet();
+    strong.drive.servo_max_torque_nm = 1e5;
+    strong.motor.rated_power_w = 1e6;
+    let mut fine = strong.clone();
     fine.tracks.shoes_per_track = 64;
-    let mut stiff = quiet();
-    stiff.drive.servo_max_torque_nm = 1e5;
+    let mut stiff = strong.clone();
     stiff.soil.cohesion_pa = 50e3;
     stiff.soil.shear_modulus_m = 0.005;
     let outer = 0.4;
@@ -331,7 +335,7 @@ fn steady_turns_match_an_independent_solution_of_wongs_skid_steering() {
         (&fine, 0.3, true),
         (&fine, 0.2, true),
         (&fine, 0.1, true),
-        (&quiet(), 0.2, false),
+        (&strong, 0.2, false),
         (&stiff, 0.2, false),
     ] {
         let classic = turn_problem(c, [inner, outer]);
@@ -400,6 +404,33 @@ fn halving_dt_moves_the_20_s_end_point_by_less_than_a_millimetre() {
     let (a, b) = (end(dt), end(dt / 2.0));
     let moved = ((a.x.0 - b.x.0).powi(2) + (a.y.0 - b.y.0).powi(2)).sqrt();
     assert!(moved < DT_HALVING_TOL_M, "moved {moved} m");
+}
+
+/// Issue 14: the 60 s end point of `constant` converges as the step shrinks: the gap
+/// between the 2.5 and 1 ms runs is no larger than the one between 5 and 2.5 ms, and below
+/// 20 mm. (Before the f64 build of rapier, f32 round-off made the 1 ms run worse than the
+/// 2.5 ms one.)
+#[test]
+fn end_points_converge_as_the_step_shrinks() {
+    /// Largest 2.5–1 ms gap of the 60 s end point \[m\] (issue 14).
+    const CONVERGED_GAP_M: f64 = 0.02;
+    let s = Scenario::named("constant").expect("constant");
+    let end = |dt_ms: f64| {
+        let mut c = s.config.clone();
+        c.integration.dt_ms = dt_ms;
+        let t = simulate(&c, &s.left, &s.right, Seconds(60.0), &mut |_| {}).expect("run");
+        t.samples.last().expect("samples").state
+    };
+    let gap = |a: &dslv_types::VehicleState, b: &dslv_types::VehicleState| {
+        (a.x.0 - b.x.0).hypot(a.y.0 - b.y.0)
+    };
+    let (a, b, c) = (end(5.0), end(2.5), end(1.0));
+    let (coarse, fine) = (gap(&a, &b), gap(&b, &c));
+    eprintln!("60 s end point: 5–2.5 ms gap {coarse} m, 2.5–1 ms gap {fine} m");
+    assert!(
+        fine <= coarse && fine < CONVERGED_GAP_M,
+        "gaps 5–2.5 ms {coarse} m, 2.5–1 ms {fine} m"
+    );
 }
 
 /// Contract: the same config and drives give bit-identical trajectories.
@@ -981,5 +1012,138 @@ fn ten_degree_slope_costs_w_sin_alpha_uphill_and_drifts_the_vehicle_downhill_acr
             base.soil.shear_model
         );
         assert!(y < -DRIFT_MIN_M, "{:?}: y {y} m", base.soil.shear_model);
+    }
+}
+
+/// Issue 14, motor and reducer: under the speed reading each track's speed controller
+/// applies at most the sprocket torque limit T/r (1133 N) and, at belt speed V, the
+/// motor's sprocket power η P/|V| (0.6 × 450 W = 270 W: 540 N at 0.5 m/s). A tight fast
+/// turn (belts 0.05 and 0.5 m/s) needs more than that on the outer track, so the power
+/// limit binds and the outer belt falls behind; with the power limit lifted the same turn
+/// draws more than 270 W (the check can fail).
+#[test]
+fn motor_force_is_limited_by_torque_and_by_power() {
+    /// Relative slack on the limits (round-off).
+    const LIMIT_REL_TOL: f64 = 1e-12;
+    let run = |c: &SimConfig| {
+        let p_out = c.motor.sprocket_power_w();
+        let torque = c.drive.servo_max_torque_nm / c.tracks.sprocket_radius_m;
+        let mut sim = Simulator::new(c).expect("sim");
+        let (mut at_power, mut peak_power, mut worst) = (0usize, 0.0f64, 0.0f64);
+        while sim.time().0 < 20.0 {
+            let tr = sim.tracks();
+            let belts = [tr.left.belt_speed.0, tr.right.belt_speed.0];
+            let f = sim.step(speeds(0.05, 0.5)).expect("step");
+            for (force, v) in [f.left.0, f.right.0].into_iter().zip(belts) {
+                let limit = torque.min(if v != 0.0 {
+                    p_out / v.abs()
+                } else {
+                    f64::INFINITY
+                });
+                worst = worst.max(force.abs() / limit);
+                peak_power = peak_power.max((force * v).abs());
+                if limit < torque && (force.abs() - limit).abs() < 1e-9 * limit {
+                    at_power += 1;
+                }
+            }
+        }
+        (worst, at_power, peak_power, sim.tracks().right.belt_speed.0)
+    };
+    let c = quiet();
+    assert!(rel_err(c.motor.sprocket_power_w(), 270.0) < 1e-12);
+    let (worst, at_power, peak, belt) = run(&c);
+    eprintln!(
+        "motor: largest |F|/limit {worst}, steps at the power limit {at_power}, peak |F V| \
+         {peak} W, outer belt after 20 s {belt} m/s"
+    );
+    assert!(
+        worst <= 1.0 + LIMIT_REL_TOL,
+        "force over the limit: {worst}"
+    );
+    assert!(
+        at_power > 100,
+        "the power limit never bound: {at_power} steps"
+    );
+    assert!(peak <= 270.0 * (1.0 + LIMIT_REL_TOL), "peak power {peak} W");
+    assert!(belt < 0.5, "the saturated belt falls behind: {belt} m/s");
+    let mut strong = quiet();
+    strong.motor.rated_power_w = 1e6;
+    let (_, _, peak, _) = run(&strong);
+    assert!(peak > 270.0, "the turn needs more than the motor: {peak} W");
+}
+
+/// Issue 14, sensors: with noise on, the recorded samples differ from the truth by Gaussian
+/// noise of the configured standard deviations (sample standard deviation within 10 % over
+/// 601 samples, mean within 4 standard errors), drawn from the run's seed (same seed, same
+/// noise; another seed, other noise) without changing the physics (drives and belt speeds
+/// stay the truth's, bit for bit); the encoders quantise the sprocket angle to whole counts.
+/// Off by default: the default sensors record the truth.
+#[test]
+fn sensors_add_seeded_gaussian_noise_and_encoder_quantisation() {
+    /// Tolerance on a measured standard deviation (3.4 standard errors at 601 samples).
+    const SIGMA_REL_TOL: f64 = 0.1;
+    let s = Scenario::named("constant").expect("constant");
+    let secs = Seconds(60.0);
+    assert!(s.config.sensors.is_exact(), "sensors are off by default");
+    let truth = simulate(&s.config, &s.left, &s.right, secs, &mut |_| {}).expect("truth");
+    let mut c = s.config.clone();
+    c.sensors = SensorParameters {
+        position_sigma_m: 0.05,
+        heading_sigma_rad: 0.01,
+        speed_sigma_mps: 0.02,
+        yaw_rate_sigma_radps: 0.005,
+        encoder_counts_per_rev: 12,
+    };
+    let a = simulate(&c, &s.left, &s.right, secs, &mut |_| {}).expect("a");
+    let b = simulate(&c, &s.left, &s.right, secs, &mut |_| {}).expect("b");
+    assert_eq!(a.samples, b.samples, "same seed, same noise");
+    let mut other = c.clone();
+    other.seed += 1;
+    let o = simulate(&other, &s.left, &s.right, secs, &mut |_| {}).expect("other");
+    assert_ne!(
+        a.samples[10].state, o.samples[10].state,
+        "another seed, other noise"
+    );
+    type Channel = fn(&dslv_types::VehicleState) -> f64;
+    let channels: [(&str, Channel, f64); 6] = [
+        ("x", |s| s.x.0, 0.05),
+        ("y", |s| s.y.0, 0.05),
+        ("theta", |s| s.theta.0, 0.01),
+        ("vx", |s| s.vx.0, 0.02),
+        ("vy", |s| s.vy.0, 0.02),
+        ("omega", |s| s.omega.0, 0.005),
+    ];
+    for (name, get, sigma) in channels {
+        let err: Vec<f64> = a
+            .samples
+            .iter()
+            .zip(&truth.samples)
+            .map(|(m, t)| get(&m.state) - get(&t.state))
+            .collect();
+        let n = err.len() as f64;
+        let mean = err.iter().sum::<f64>() / n;
+        let std = (err.iter().map(|e| (e - mean).powi(2)).sum::<f64>() / (n - 1.0)).sqrt();
+        assert!(
+            rel_err(std, sigma) < SIGMA_REL_TOL,
+            "{name}: std {std} vs {sigma}"
+        );
+        assert!(mean.abs() < 4.0 * sigma / n.sqrt(), "{name}: mean {mean}");
+    }
+    let count = 2.0 * std::f64::consts::PI / (12.0 * c.motor.reduction_ratio);
+    for (m, t) in a.samples.iter().zip(&truth.samples) {
+        assert_eq!(m.drive, t.drive, "t = {}: the physics is unchanged", m.t.0);
+        let (mt, tt) = (m.tracks.expect("telemetry"), t.tracks.expect("telemetry"));
+        assert_eq!(mt.right.belt_speed, tt.right.belt_speed);
+        for (ma, ta) in [
+            (mt.left.sprocket_angle.0, tt.left.sprocket_angle.0),
+            (mt.right.sprocket_angle.0, tt.right.sprocket_angle.0),
+        ] {
+            let counts = ma / count;
+            assert!(
+                (counts - counts.round()).abs() < 1e-6,
+                "{ma} is not whole counts"
+            );
+            assert!(ta - ma >= 0.0 && ta - ma < count, "{ta} read as {ma}");
+        }
     }
 }
