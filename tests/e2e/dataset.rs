@@ -285,7 +285,8 @@ fn bad_gap_tolerance_is_an_error() {
 
 #[test]
 fn info_says_whether_the_samples_record_their_commands() {
-    let r = ok(&["dataset", "info", "datasets/constant.msgpack"]);
+    // The prototype dataset as committed before the format recorded commands.
+    let r = ok(&["dataset", "info", "datasets/examples/format-v1.msgpack"]);
     assert!(
         line_with(&r.stdout, "commands:").contains("format version 1 files do not record them"),
         "{}",

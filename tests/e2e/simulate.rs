@@ -228,7 +228,7 @@ fn readme_rows() -> Vec<Row> {
 #[test]
 fn datasets_match_their_readme_table_and_reproduce() {
     let rows = readme_rows();
-    assert_eq!(rows.len(), 3, "one row per scenario");
+    assert_eq!(rows.len(), 4, "one row per scenario");
     let dir = tempdir();
     for row in rows {
         let t = Trajectory::read(repo_path(&format!("datasets/{}", row.file))).expect("dataset");

@@ -48,26 +48,19 @@ fn committed_train_configs_are_the_presets() {
 /// Train (configs/train/quick.toml with `features = "forces"`: the honest default with a
 /// 12-particle swarm and a hold-out) on a
 /// short simulated run — 60 s of the excitation profile from `dslv simulate`, 601
-/// samples, 420 training pairs — then the model beats persistence on every state of the
-/// test block (measured skill x 0.9996, y 1.0000, θ 0.9998, vx 0.74, vy 0.21, ω 0.98),
-/// `evaluate` prints the table and `predict` writes one row per sample.
+/// samples, 420 training pairs — then the model beats persistence on the states that
+/// move in the test block (measured 2026-12-17 on the sliding-velocity soil: skill x 1.0000,
+/// y 1.0000, θ 0.9996, ω 0.35; vx, vy one-step RMS 1.1 and 0.3 mm/s), its free runs stay
+/// near the truth, `evaluate` prints the table and `predict` writes one row per sample.
 #[test]
-fn trained_model_beats_persistence_on_every_state() {
+fn a_quick_model_of_the_commands_beats_persistence_and_free_runs_near_the_truth() {
     let dir = tempdir();
     let run = dir.path().join("run.msgpack");
     let traj = simulated_run(dir.path(), &EXCITATION, 60);
     assert_eq!(traj.samples.len(), 601);
     let model = dir.path().join("model.msgpack");
-    // The developed forces as inputs: on this short run a model of the commands (the
-    // `auto` default for speed-commanded data) does not beat persistence on ω (measured
-    // skill −1.9, vx 0.06): 42 s of training show it too few responses to commands,
-    // while the servos' forces carry each acceleration. docs/learning.md.
-    let quick = dir.path().join("quick-forces.toml");
-    let text = std::fs::read_to_string(repo_path("configs/train/quick.toml"))
-        .expect("quick.toml")
-        .replace("features = \"auto\"", "features = \"forces\"");
-    assert!(text.contains("features = \"forces\""));
-    std::fs::write(&quick, text).expect("write the config");
+    // The quick config with its `auto` features: the track commands, as this run records
+    // them (speed-commanded).
     let out = ok_in(
         dir.path(),
         &[
@@ -75,7 +68,7 @@ fn trained_model_beats_persistence_on_every_state() {
             "--data",
             s(&run),
             "--config",
-            s(&quick),
+            s(&repo_path("configs/train/quick.toml")),
             "-o",
             s(&model),
         ],
@@ -89,14 +82,44 @@ fn trained_model_beats_persistence_on_every_state() {
     let m = MotionModel::load(&model).expect("the model loads");
     let e = evaluate(&m, std::slice::from_ref(&traj), EvalBlock::Test).expect("it evaluates");
     for st in &e.states {
-        assert!(
-            st.skill > 0.0,
-            "{}: MSE {} vs persistence {}",
-            st.state,
-            st.mse,
-            st.persistence_mse
-        );
+        match st.state.as_str() {
+            // The test block (42–60 s) holds the belts but for one step at 50 s, and the
+            // sliding-velocity soil settles the hull within a second: vx and vy change by
+            // about 1e-4 m/s a step there, so persistence is all but exact on them (issue
+            // 15's point about single-run test blocks). What is asked of the model is a
+            // one-step error below 3 mm/s RMS; its rollouts are checked below.
+            "vx" | "vy" => assert!(
+                st.mse < 1e-5,
+                "{}: MSE {} (m/s)^2 vs persistence {}",
+                st.state,
+                st.mse,
+                st.persistence_mse
+            ),
+            _ => assert!(
+                st.skill > 0.0,
+                "{}: MSE {} vs persistence {}",
+                st.state,
+                st.mse,
+                st.persistence_mse
+            ),
+        }
     }
+    // Free run from recorded states: after 10 s the model's position is much nearer the
+    // truth than a vehicle assumed to stand still (measured 0.02 m against 1.7 m).
+    let whole = evaluate(&m, std::slice::from_ref(&traj), EvalBlock::Whole).expect("whole");
+    let p10 = whole
+        .pose
+        .iter()
+        .find(|p| p.horizon_s == 10.0)
+        .expect("a 10 s horizon");
+    let (model_m, persistence_m) = (
+        p10.position_median_m.expect("10 s windows"),
+        p10.persistence_position_median_m.expect("10 s windows"),
+    );
+    assert!(
+        model_m < 0.25 * persistence_m,
+        "10 s position error {model_m} m vs persistence {persistence_m} m"
+    );
 
     let table = ok_in(
         dir.path(),
