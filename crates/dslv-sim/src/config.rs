@@ -10,7 +10,6 @@ use dslv_types::{DriveExpr, DriveProgram, DriveReading, Metres};
 use crate::error::SimError;
 
 /// Standard gravity \[m/s²\].
-#[cfg(test)]
 pub(crate) const G: f64 = 9.80665;
 
 /// The rigid hull: mass, yaw inertia, submerged weight and hydrodynamic added mass.
@@ -216,6 +215,23 @@ impl SoilParameters {
             shear_model: ShearModel::SlidingVelocity,
             strength_variation: 0.0,
             variation_cell_m: 0.5,
+        }
+    }
+
+    /// A land soil: Wong's sandy loam (Land Locomotion Laboratory, 15 % moisture: k_c
+    /// 5.27 kN/m^(n+1), k_φ 1515.04 kN/m^(n+2), n 0.7, c 1.72 kPa, φ 29°; J. Y. Wong, Theory
+    /// of Ground Vehicles, table of Bekker values), the row whose n, k_φ, c and φ the seed's
+    /// Table 1 uses with a k_c ten times larger; K = 25 mm as in the seed. The 2:1
+    /// prototype's in-air default.
+    pub fn sandy_loam() -> Self {
+        Self {
+            name: "sandy loam, 15 % moisture (Wong, Bekker values of the LLL)".into(),
+            source: "J. Y. Wong, Theory of Ground Vehicles, ch. 2 (Bekker's values, Land \
+                     Locomotion Laboratory); K = 25 mm from the seed's Table 1"
+                .into(),
+            k_c: 5.27e3,
+            k_phi: 1515.04e3,
+            ..Self::seed()
         }
     }
 
@@ -498,13 +514,38 @@ fn non_negative(field: &'static str, v: f64) -> Result<(), SimError> {
 }
 
 impl SimConfig {
-    /// The 2:1 scaled test prototype of the seed's section 4.3 (lengths halved, mass and
-    /// weight divided by 8, areas by 4) in shallow seawater on the seed soil.
+    /// The 2:1 scaled test prototype of the seed's section 4.3 (lengths halved, mass
+    /// divided by 8, areas by 4) as the seed tested it: in air (positions from GPS), so no
+    /// buoyancy (the tracks carry the full weight, 200 kg × g = 1961 N), no hydrodynamic
+    /// drag, yaw drag or current, on a land soil ([`SoilParameters::sandy_loam`]). The
+    /// underwater variant is [`SimConfig::prototype_underwater`].
     pub fn prototype() -> Self {
+        let wet = Self::prototype_underwater();
+        Self {
+            vehicle: VehicleParameters {
+                name: "DSLV 2:1 scaled test prototype in air (seed paper, section 4.3)".into(),
+                submerged_weight_n: wet.vehicle.mass_kg * G,
+                ..wet.vehicle
+            },
+            water: WaterParameters {
+                density_kg_m3: 0.0,
+                current_force_n: 0.0,
+                yaw_drag_nms2: 0.0,
+                ..wet.water
+            },
+            soil: SoilParameters::sandy_loam(),
+            ..wet
+        }
+    }
+
+    /// The 2:1 prototype under water (shallow seawater, 1025 kg/m³, on the seed soil):
+    /// submerged weight, wetted area and current force scaled from the full-scale vehicle
+    /// (÷8, ÷4, ÷4), yaw drag by strip theory (docs/simulator.md).
+    pub fn prototype_underwater() -> Self {
         let full = Self::default();
         Self {
             vehicle: VehicleParameters {
-                name: "DSLV 2:1 scaled test prototype (seed paper, section 4.3)".into(),
+                name: "DSLV 2:1 scaled test prototype under water (seed paper, section 4.3)".into(),
                 mass_kg: 200.0,
                 yaw_inertia_kgm2: 200.0 * (1.1 * 1.1 + 0.8 * 0.8) / 12.0,
                 submerged_weight_n: 490.5 / 8.0,
@@ -830,6 +871,9 @@ mod tests {
     fn default_and_prototype_validate() {
         SimConfig::default().validate().expect("default");
         SimConfig::prototype().validate().expect("prototype");
+        SimConfig::prototype_underwater()
+            .validate()
+            .expect("prototype under water");
     }
 
     #[test]
@@ -949,13 +993,23 @@ mod tests {
         let full = SimConfig::default();
         let file = SimConfig::load(&root.join("vehicle/dslv.toml")).expect("dslv.toml");
         assert_eq!(file, full);
-        let proto = SimConfig::load(&root.join("vehicle/prototype.toml")).expect("prototype");
-        let want = SimConfig::prototype();
-        assert_eq!(proto.vehicle, want.vehicle);
-        assert_eq!(proto.tracks, want.tracks);
-        assert_eq!(proto.water, want.water);
-        assert_eq!(proto.drive, want.drive);
-        assert_eq!(proto.motor, want.motor);
+        for (file, want) in [
+            ("vehicle/prototype.toml", SimConfig::prototype()),
+            (
+                "vehicle/prototype_underwater.toml",
+                SimConfig::prototype_underwater(),
+            ),
+        ] {
+            let proto = SimConfig::load(&root.join(file)).expect(file);
+            assert_eq!(proto.vehicle, want.vehicle, "{file}");
+            assert_eq!(proto.tracks, want.tracks, "{file}");
+            assert_eq!(proto.water, want.water, "{file}");
+            assert_eq!(proto.drive, want.drive, "{file}");
+            assert_eq!(proto.motor, want.motor, "{file}");
+            assert_eq!(proto.soil, want.soil, "{file}");
+        }
+        let loam = SimConfig::load(&root.join("soil/sandy_loam.toml")).expect("sandy_loam.toml");
+        assert_eq!(loam.soil, SoilParameters::sandy_loam());
         let seed = SimConfig::load(&root.join("soil/seed.toml")).expect("seed.toml");
         assert_eq!(seed.soil, SoilParameters::seed());
         let deep = SimConfig::load(&root.join("soil/deep_sea.toml")).expect("deep_sea.toml");

@@ -37,7 +37,8 @@ pub struct Scenario {
 #[serde(deny_unknown_fields)]
 struct ScenarioFile {
     name: String,
-    /// `full_scale` or `prototype`: the base configuration the `[config]` table overrides.
+    /// `full_scale`, `prototype` (in air) or `prototype_underwater`: the base
+    /// configuration the `[config]` table overrides.
     base: String,
     #[serde(default)]
     left: Option<DriveExpr>,
@@ -65,7 +66,8 @@ impl Scenario {
     ///   (Figure 10a);
     /// - `variable`: inner STEP(Time,0,0,0.01,50)+STEP(Time,0.1,0,20,30), outer
     ///   STEP(Time,0,0,0.01,100)+STEP(Time,0.1,0,20,30), 120 s (Figure 10b);
-    /// - `prototype`: the 2:1 scaled vehicle, inner STEP(Time,0,0,0.01,50)+STEP(Time,25,0,26,30),
+    /// - `prototype`: the 2:1 scaled vehicle in air, as the seed tested it
+    ///   ([`SimConfig::prototype`]), inner STEP(Time,0,0,0.01,50)+STEP(Time,25,0,26,30),
     ///   outer STEP(Time,0,0,0.01,80)+STEP(Time,25,0,26,-30), 100 s (section 4.3);
     /// - `excitation`: a generated random-steps program ([`RandomSteps`] defaults, seed 1)
     ///   on the full-scale vehicle, 600 s: forward and reverse runs, gentle and tight
@@ -180,7 +182,8 @@ impl Scenario {
         }
     }
 
-    /// Parses a scenario file: `name`, `base` (`full_scale` | `prototype`), either `left`
+    /// Parses a scenario file: `name`, `base` (`full_scale` | `prototype` |
+    /// `prototype_underwater`), either `left`
     /// and `right` or a `[generator]` table, `duration_s` and an optional `[config]` table
     /// over the base configuration. A generator's seed is the run's `config.seed`; a
     /// `[config]` seed that differs from it is an error.
@@ -197,9 +200,11 @@ impl Scenario {
         let base = match file.base.as_str() {
             "full_scale" => SimConfig::default(),
             "prototype" => SimConfig::prototype(),
+            "prototype_underwater" => SimConfig::prototype_underwater(),
             other => {
                 return Err(toml_err(format!(
-                    "base = {other:?}: expected \"full_scale\" or \"prototype\""
+                    "base = {other:?}: expected \"full_scale\", \"prototype\" or \
+                     \"prototype_underwater\""
                 )));
             }
         };

@@ -1147,3 +1147,38 @@ fn sensors_add_seeded_gaussian_noise_and_encoder_quantisation() {
         }
     }
 }
+
+/// Issue 14: the 2:1 prototype is in air by default, as the seed tested it: its tracks carry
+/// the full weight 200 kg × g = 1961.33 N, the Bekker sinkage on the sandy loam is
+/// z0 = (p/(k_c/b + k_φ))^(1/n) with p = W/(2bl), no water force does work (no drag, no
+/// current), and the `prototype` scenario turns. The underwater variant keeps the seed soil,
+/// the submerged weight 61.3 N and the drag.
+#[test]
+fn prototype_is_in_air_by_default_with_an_underwater_variant() {
+    let air = SimConfig::prototype();
+    let w = 200.0 * crate::config::G;
+    let sim = Simulator::new(&air).expect("sim");
+    let total: f64 = sim.normal_loads().iter().sum();
+    assert!(rel_err(total, w) < 1e-12, "Σ normal {total} vs {w}");
+    let (b, l) = (0.15, 1.0);
+    let p = w / (2.0 * b * l);
+    let z0 = (p / (5.27e3 / b + 1515.04e3)).powf(1.0 / 0.7);
+    assert!(rel_err(z0, 0.405e-3) < 5e-3, "{z0}");
+    let z = sim.tracks().left.sinkage.0;
+    assert!(rel_err(z, z0) < 1e-9, "sinkage {z} vs {z0}");
+    let s = Scenario::named("prototype").expect("prototype");
+    assert_eq!(s.config, air, "the scenario runs the in-air prototype");
+    let prog = program(&s.config, &s);
+    let mut sim = Simulator::new(&s.config).expect("sim");
+    while sim.time().0 < 20.0 {
+        sim.step(prog.command(sim.time())).expect("step");
+    }
+    let e = sim.energy();
+    assert!(e.drag == 0.0 && e.current == 0.0, "{e:?}");
+    let st = sim.state();
+    assert!(st.theta.0 > 0.1 && st.vx.0 > 0.05, "{st:?}");
+    let wet = SimConfig::prototype_underwater();
+    assert_eq!(wet.soil, SoilParameters::seed());
+    assert!(rel_err(wet.vehicle.submerged_weight_n, 61.3125) < 1e-12);
+    assert!(wet.water.drag_constant() > 0.0 && wet.water.current_force_n > 0.0);
+}
