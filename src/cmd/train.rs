@@ -131,7 +131,12 @@ pub fn run(a: Args) -> Result<()> {
     if a.kind != Kind::Svr {
         return run_baseline(&a, &trajectories, &config, &pool);
     }
-    let total = 6 * (config.pso.iterations as u64 + 1);
+    let stages: u64 = if matches!(config.fitness, dslv_svr::FitnessMode::FreeRun { .. }) {
+        2
+    } else {
+        1
+    };
+    let total = stages * 6 * (config.pso.iterations as u64 + 1);
     let bar = ProgressBar::new(total);
     bar.set_style(
         ProgressStyle::with_template(
@@ -145,13 +150,24 @@ pub fn run(a: Args) -> Result<()> {
     let (model, report) = pool
         .install(|| {
             MotionModel::train(&trajectories, &config, &mut |p| {
-                bar.set_position((p.model * (iterations + 1) + p.iteration + 1) as u64);
-                bar.set_message(format!(
-                    "model {}/6 {}: best fitness {:.4e}",
-                    p.model + 1,
-                    names[p.model],
-                    p.best_fitness
-                ));
+                bar.set_position(
+                    ((p.stage * 6 + p.model) * (iterations + 1) + p.iteration + 1) as u64,
+                );
+                bar.set_message(if p.stage == 0 {
+                    format!(
+                        "model {}/6 {}: best fitness {:.4e}",
+                        p.model + 1,
+                        names[p.model],
+                        p.best_fitness
+                    )
+                } else {
+                    format!(
+                        "free run, model {}/6 {}: rollout error {:.4} m",
+                        p.model + 1,
+                        names[p.model],
+                        p.best_fitness
+                    )
+                });
             })
         })
         .context(files::runs_context(&a.data, "--resample-s S"))

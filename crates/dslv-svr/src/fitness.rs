@@ -34,6 +34,49 @@ pub enum FitnessMode {
         /// Number of folds, ≥ 1.
         folds: usize,
     },
+    /// Simulation error: first the forward-chaining search of every target's one-step
+    /// fitness, then a second search per target (x, y, θ, vx, vy, ω in turn) whose
+    /// fitness is the mean pose error \[m\] of recursive rollouts of the whole six-model
+    /// motion model over the folds' validation chunks, the other five targets held at
+    /// their best so far (docs/learning.md, "Simulation-error fitness"). A target keeps
+    /// its one-step best unless a candidate of the second search rolls out better.
+    FreeRun {
+        /// Number of forward-chaining folds, ≥ 1 (default 3).
+        #[serde(default = "default_folds")]
+        folds: usize,
+        /// Length of each rollout window \[s\], > 0 (default 10): each fold's validation
+        /// chunk is cut into consecutive windows of this length, each started from the
+        /// recorded state.
+        #[serde(default = "default_horizon_s")]
+        horizon_s: f64,
+        /// The length L \[m\] that turns a heading error into a distance, ≥ 0 (default
+        /// 1): a step's error is √(Δx² + Δy² + (L·Δθ)²).
+        #[serde(default = "default_heading_length_m")]
+        heading_length_m: f64,
+    },
+}
+
+fn default_folds() -> usize {
+    3
+}
+
+fn default_horizon_s() -> f64 {
+    10.0
+}
+
+fn default_heading_length_m() -> f64 {
+    1.0
+}
+
+impl FitnessMode {
+    /// The free-run mode with its defaults: 3 folds, 10 s windows, L = 1 m.
+    pub fn free_run() -> Self {
+        Self::FreeRun {
+            folds: default_folds(),
+            horizon_s: default_horizon_s(),
+            heading_length_m: default_heading_length_m(),
+        }
+    }
 }
 
 impl Default for FitnessMode {
@@ -260,11 +303,11 @@ type Rows = (Vec<Vec<f64>>, [Vec<f64>; 6]);
 
 /// One fold's data, shared by every evaluation.
 pub(crate) struct FoldData {
-    dist: SquaredDistances,
-    fit_x: Vec<Vec<f64>>,
-    fit_y: [Vec<f64>; 6],
+    pub dist: SquaredDistances,
+    pub fit_x: Vec<Vec<f64>>,
+    pub fit_y: [Vec<f64>; 6],
     /// `None`: validate in-sample (training MSE).
-    validate: Option<Rows>,
+    pub validate: Option<Rows>,
 }
 
 impl FoldData {

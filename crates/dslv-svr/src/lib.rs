@@ -34,6 +34,7 @@ mod error;
 mod eval;
 mod features;
 mod fitness;
+mod freerun;
 mod kernel;
 mod model;
 mod motion;
@@ -58,8 +59,8 @@ pub use model::{
     OLDEST_READABLE_MODEL_VERSION, OneStepModel,
 };
 pub use motion::{
-    DataFingerprint, MotionModel, SolverConfig, StateModel, StateReport, TrainConfig,
-    TrainProgress, TrainReport, training_pairs_csv,
+    DataFingerprint, FreeRunReport, MotionModel, SolverConfig, StateModel, StateReport,
+    TrainConfig, TrainProgress, TrainReport, training_pairs_csv,
 };
 pub use pipeline::{MinMaxScaler, Scaling, split_index};
 pub use pso::{

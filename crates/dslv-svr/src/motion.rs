@@ -9,17 +9,66 @@ use dslv_types::{CommandMode, Trajectory, VehicleState};
 use serde::{Deserialize, Serialize};
 
 use crate::bayes::{Bayes, BayesConfig};
+use rayon::prelude::*;
+
 use crate::features::{FeatureChoice, FeatureSet};
 use crate::fitness::{
     FitnessMode, FoldData, Hyperparameters, SearchBox, SearchMethod, SvrObjective, Work,
 };
+use crate::freerun::{self, FreeRunObjective, Predictor, Window};
 use crate::model::{AnyModel, Linearisation, ModelKind, OneStepModel};
 use crate::pipeline::{self, MinMaxScaler, Scaling};
-use crate::pso::{PsoConfig, Swarm};
+use crate::pso::{Objective, PsoConfig, PsoOutcome, PsoProgress, Swarm};
 use crate::{SquaredDistances, SvrError, SvrModel, SvrParams, fit_precomputed};
 
 /// The fewest pairs a fit may use (in any fold).
 const MIN_FIT_PAIRS: usize = 4;
+
+/// The free-run stage's searches are seeded `seed + FREE_RUN_SEED_OFFSET + target`, so
+/// they draw other numbers than the one-step stage's `seed + target`.
+const FREE_RUN_SEED_OFFSET: u64 = 100;
+
+/// One target's one-step search, kept for the free-run stage and the report.
+struct Searched {
+    hyper: Hyperparameters,
+    outcome: PsoOutcome,
+    lower: Vec<f64>,
+    upper: Vec<f64>,
+    work: Work,
+    elapsed_s: f64,
+}
+
+/// Runs the configured tuner (`search.method`) on `objective` over `[lower, upper]`,
+/// seeded with the tuner's seed plus `seed_offset`.
+fn search<O: Objective>(
+    config: &TrainConfig,
+    objective: &O,
+    seed_offset: u64,
+    lower: &[f64],
+    upper: &[f64],
+    report: &mut dyn FnMut(&PsoProgress),
+) -> Result<PsoOutcome, SvrError> {
+    match config.search.method {
+        SearchMethod::Pso => Swarm::new(
+            PsoConfig {
+                seed: config.pso.seed.wrapping_add(seed_offset),
+                ..config.pso.clone()
+            },
+            lower.to_vec(),
+            upper.to_vec(),
+        )?
+        .run(objective, report),
+        SearchMethod::Bayes => Bayes::new(
+            BayesConfig {
+                seed: config.bayes.seed.wrapping_add(seed_offset),
+                ..config.bayes.clone()
+            },
+            lower.to_vec(),
+            upper.to_vec(),
+        )?
+        .run(objective, report),
+    }
+}
 
 /// Solver settings of every fit of a training run.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -207,6 +256,27 @@ impl TrainConfig {
                     return bad("fitness.folds", "must be at least 1".into());
                 }
             }
+            FitnessMode::FreeRun {
+                folds,
+                horizon_s,
+                heading_length_m,
+            } => {
+                if folds == 0 {
+                    return bad("fitness.folds", "must be at least 1".into());
+                }
+                if !(horizon_s.is_finite() && horizon_s > 0.0) {
+                    return bad(
+                        "fitness.horizon_s",
+                        format!("must be finite and > 0 (s), got {horizon_s}"),
+                    );
+                }
+                if !(heading_length_m.is_finite() && heading_length_m >= 0.0) {
+                    return bad(
+                        "fitness.heading_length_m",
+                        format!("must be finite and >= 0 (m), got {heading_length_m}"),
+                    );
+                }
+            }
         }
         self.search.validate()?;
         self.pso.validate()?;
@@ -349,8 +419,38 @@ pub struct TrainProgress {
     pub iteration: usize,
     /// The iteration limit.
     pub iterations: usize,
-    /// Best fitness so far for this model.
+    /// Best fitness so far for this model: scaled MSE in the one-step stage, the mean
+    /// rollout pose error \[m\] in the free-run stage.
     pub best_fitness: f64,
+    /// The stage: 0 the one-step search, 1 the free-run search (`fitness.mode =
+    /// "free-run"`).
+    pub stage: usize,
+    /// Stages of this training: 1, or 2 with the free-run fitness.
+    pub stages: usize,
+}
+
+/// How the free-run stage tuned one state model (`fitness.mode = "free-run"`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct FreeRunReport {
+    /// The mean rollout pose error of the one-step stage's best hyperparameters \[m\].
+    pub one_step_best_error_m: f64,
+    /// The best mean rollout pose error found (≤ the one-step best's) \[m\].
+    pub best_error_m: f64,
+    /// True when a free-run candidate replaced the one-step best.
+    pub improved: bool,
+    /// The free-run search's best fitness after the initial evaluation and after each
+    /// iteration \[m\].
+    pub history: Vec<f64>,
+    /// Distinct positions evaluated (the one-step best included).
+    pub evaluations: usize,
+    /// SVR fits (evaluations × folds).
+    pub fits: u64,
+    /// SMO iterations over all fits.
+    pub smo_iterations: u64,
+    /// Fits stopped by the solver's iteration limit.
+    pub unconverged: u64,
+    /// Wall time of this stage for this model \[s\].
+    pub elapsed_s: f64,
 }
 
 /// How one state model was tuned.
@@ -380,8 +480,12 @@ pub struct StateReport {
     pub reached_threshold: bool,
     /// Support vectors of the final model.
     pub n_support: usize,
-    /// Wall time of this model's search and final fit \[s\].
+    /// Wall time of this model's searches and final fit \[s\].
     pub elapsed_s: f64,
+    /// The free-run stage (`fitness.mode = "free-run"`; the fields above are the
+    /// one-step stage's, `hyperparameters` the chosen ones).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub free_run: Option<FreeRunReport>,
 }
 
 /// What a training run did.
@@ -439,7 +543,7 @@ impl MotionModel {
             FitnessMode::Holdout { fraction } => {
                 (pipeline::holdout_fold(&set.pairs, fraction), false)
             }
-            FitnessMode::ForwardChaining { folds } => {
+            FitnessMode::ForwardChaining { folds } | FitnessMode::FreeRun { folds, .. } => {
                 (pipeline::forward_chaining_folds(&set.pairs, folds), false)
             }
         };
@@ -459,6 +563,33 @@ impl MotionModel {
                 });
             }
         }
+        // The free-run fitness's rollout windows: every step of each validation chunk
+        // (the search's subsample below thins the fits, never the rollouts).
+        let rollouts = match config.fitness {
+            FitnessMode::FreeRun {
+                horizon_s,
+                heading_length_m,
+                ..
+            } => {
+                let horizon = ((horizon_s / set.sample_interval).round() as usize).max(1);
+                let windows: Vec<Vec<Window>> = folds
+                    .iter()
+                    .map(|f| {
+                        freerun::windows(trajectories, features, &set.pairs, &f.validate, horizon)
+                    })
+                    .collect();
+                if let Some(i) = windows.iter().position(Vec::is_empty) {
+                    return Err(SvrError::NotEnoughPairs {
+                        what: format!("the rollout windows of fitness fold {}", i + 1),
+                        found: 0,
+                        needed: 1,
+                    });
+                }
+                Some((windows, heading_length_m))
+            }
+            _ => None,
+        };
+        let stages = if rollouts.is_some() { 2 } else { 1 };
         // The search's subsample (search.max_pairs): every k-th pair of each fold.
         let largest = folds.iter().map(|f| f.fit.len()).max().unwrap_or(0);
         let stride = match config.search.max_pairs {
@@ -473,17 +604,16 @@ impl MotionModel {
             })
             .collect();
         let fold_data = FoldData::build(&folds, &set.x, &set.y, in_sample)?;
-        let full = SquaredDistances::new(&set.x)?;
         let names = features.target_names();
-        let mut states = Vec::with_capacity(6);
-        let mut reports = Vec::with_capacity(6);
+
+        // Stage 1: each target's one-step fitness.
+        let mut searched = Vec::with_capacity(6);
         for (j, target) in names.iter().enumerate() {
             let t0 = Instant::now();
             let ys = &set.y[j];
             let range = ys.iter().copied().fold(f64::NEG_INFINITY, f64::max)
                 - ys.iter().copied().fold(f64::INFINITY, f64::min);
             let (lower, upper) = config.search.bounds(range.max(0.0));
-
             let work = Work::default();
             let objective = SvrObjective {
                 folds: &fold_data,
@@ -499,33 +629,117 @@ impl MotionModel {
                     iteration: p.iteration,
                     iterations: p.iterations,
                     best_fitness: p.best_fitness,
+                    stage: 0,
+                    stages,
                 })
             };
-            let outcome = match config.search.method {
-                SearchMethod::Pso => Swarm::new(
-                    PsoConfig {
-                        seed: config.pso.seed.wrapping_add(j as u64),
-                        ..config.pso.clone()
-                    },
-                    lower,
-                    upper,
-                )?
-                .run(&objective, &mut report)?,
-                SearchMethod::Bayes => Bayes::new(
-                    BayesConfig {
-                        seed: config.bayes.seed.wrapping_add(j as u64),
-                        ..config.bayes.clone()
-                    },
-                    lower,
-                    upper,
-                )?
-                .run(&objective, &mut report)?,
+            let outcome = search(config, &objective, j as u64, &lower, &upper, &mut report)?;
+            searched.push(Searched {
+                hyper: config.search.hyperparameters(&outcome.best_position),
+                outcome,
+                lower,
+                upper,
+                work,
+                elapsed_s: t0.elapsed().as_secs_f64(),
+            });
+        }
+
+        // Stage 2 (free-run fitness): each target's rollout error, the others held at
+        // their best so far.
+        let mut hypers: Vec<Hyperparameters> = searched.iter().map(|s| s.hyper).collect();
+        let mut free_reports: Vec<Option<FreeRunReport>> = vec![None; 6];
+        if let Some((windows, heading_length_m)) = &rollouts {
+            let fit_fold = |f: &FoldData, j: usize, h: &Hyperparameters| {
+                fit_precomputed(
+                    &f.dist,
+                    &f.fit_x,
+                    &f.fit_y[j],
+                    &h.params(&config.solver),
+                    None,
+                )
+                .map(|fit| fit.model)
             };
-            let hyper = config.search.hyperparameters(&outcome.best_position);
+            let mut fixed: Vec<Vec<SvrModel>> = fold_data
+                .par_iter()
+                .map(|f| (0..6).map(|j| fit_fold(f, j, &hypers[j])).collect())
+                .collect::<Result<_, SvrError>>()?;
+            let predictor = Predictor {
+                features,
+                linear: set.linear.as_deref(),
+                input_scaler: &set.input_scaler,
+                target_scaler: &set.target_scaler,
+            };
+            for (j, target) in names.iter().enumerate() {
+                let t0 = Instant::now();
+                let work = Work::default();
+                let (incumbent, outcome) = {
+                    let objective = FreeRunObjective {
+                        folds: &fold_data,
+                        windows,
+                        fixed: &fixed,
+                        target: j,
+                        predictor,
+                        heading_length_m: *heading_length_m,
+                        search: &config.search,
+                        solver: &config.solver,
+                        work: &work,
+                    };
+                    let incumbent =
+                        objective.evaluate(&searched[j].outcome.best_position, &mut None)?;
+                    let mut report = |p: &crate::pso::PsoProgress| {
+                        progress(&TrainProgress {
+                            model: j,
+                            target,
+                            iteration: p.iteration,
+                            iterations: p.iterations,
+                            best_fitness: p.best_fitness.min(incumbent),
+                            stage: 1,
+                            stages,
+                        })
+                    };
+                    let s = &searched[j];
+                    let outcome = search(
+                        config,
+                        &objective,
+                        FREE_RUN_SEED_OFFSET + j as u64,
+                        &s.lower,
+                        &s.upper,
+                        &mut report,
+                    )?;
+                    (incumbent, outcome)
+                };
+                let improved = outcome.best_fitness < incumbent;
+                if improved {
+                    hypers[j] = config.search.hyperparameters(&outcome.best_position);
+                    for (f, fd) in fold_data.iter().enumerate() {
+                        fixed[f][j] = fit_fold(fd, j, &hypers[j])?;
+                    }
+                }
+                free_reports[j] = Some(FreeRunReport {
+                    one_step_best_error_m: incumbent,
+                    best_error_m: outcome.best_fitness.min(incumbent),
+                    improved,
+                    history: outcome.history,
+                    evaluations: outcome.evaluations + 1,
+                    fits: work.fits.load(Ordering::Relaxed),
+                    smo_iterations: work.smo_iterations.load(Ordering::Relaxed),
+                    unconverged: work.unconverged.load(Ordering::Relaxed),
+                    elapsed_s: t0.elapsed().as_secs_f64(),
+                });
+            }
+        }
+
+        // The final models: every training pair, C / stride.
+        let full = SquaredDistances::new(&set.x)?;
+        let mut states = Vec::with_capacity(6);
+        let mut reports = Vec::with_capacity(6);
+        for (j, (s, free_run)) in searched.into_iter().zip(free_reports).enumerate() {
+            let t0 = Instant::now();
+            let hyper = hypers[j];
             let fit = fit_precomputed(
                 &full,
                 &set.x,
-                ys,
+                &set.y[j],
                 &SvrParams {
                     max_iterations: None,
                     c: hyper.params(&config.solver).c / stride as f64,
@@ -533,23 +747,27 @@ impl MotionModel {
                 },
                 None,
             )?;
+            let outcome = s.outcome;
             reports.push(StateReport {
-                target: target.to_string(),
+                target: names[j].to_string(),
                 hyperparameters: hyper,
                 best_fitness: outcome.best_fitness,
                 history: outcome.history.clone(),
                 iterations: outcome.iterations,
                 evaluations: outcome.evaluations,
                 reused: outcome.reused,
-                fits: work.fits.load(Ordering::Relaxed),
-                smo_iterations: work.smo_iterations.load(Ordering::Relaxed),
-                unconverged: work.unconverged.load(Ordering::Relaxed),
+                fits: s.work.fits.load(Ordering::Relaxed),
+                smo_iterations: s.work.smo_iterations.load(Ordering::Relaxed),
+                unconverged: s.work.unconverged.load(Ordering::Relaxed),
                 reached_threshold: outcome.reached_threshold,
                 n_support: fit.model.n_support(),
-                elapsed_s: t0.elapsed().as_secs_f64(),
+                elapsed_s: s.elapsed_s
+                    + free_run.as_ref().map_or(0.0, |f| f.elapsed_s)
+                    + t0.elapsed().as_secs_f64(),
+                free_run,
             });
             states.push(StateModel {
-                target: target.to_string(),
+                target: names[j].to_string(),
                 hyperparameters: hyper,
                 fitness_history: outcome.history,
                 svr: fit.model,
@@ -581,22 +799,21 @@ impl MotionModel {
         Ok((model, report))
     }
 
+    /// The non-SVR parts of the model's step.
+    fn predictor(&self) -> Predictor<'_> {
+        Predictor {
+            features: self.features,
+            linear: self.linear.as_deref(),
+            input_scaler: &self.input_scaler,
+            target_scaler: &self.target_scaler,
+        }
+    }
+
     /// The state one sampling interval after `state` under the drive inputs `drive` =
     /// `[left, right]` (what [`FeatureSet::drive_input`] takes from a sample).
     pub fn predict_next(&self, state: &VehicleState, drive: [f64; 2]) -> VehicleState {
-        let raw = self.features.inputs(state, drive);
-        let x = self.input_scaler.scale_row(&raw);
-        let targets: [f64; 6] = std::array::from_fn(|j| {
-            let prior = self
-                .linear
-                .as_ref()
-                .map_or(0.0, |l| pipeline::linear_eval(&l[j], &raw));
-            prior
-                + self
-                    .target_scaler
-                    .unscale(j, self.states[j].svr.predict(&x))
-        });
-        self.features.next_state(state, targets)
+        self.predictor()
+            .next(state, drive, &|j, x| self.states[j].svr.predict(x))
     }
 
     /// Free run (recursive prediction): from `initial`, one state per drive input, each
@@ -878,7 +1095,8 @@ pub(crate) mod tests {
     }
 
     /// The crate-level twin of the e2e configs check: the shipped training configs parse,
-    /// default.toml is exactly the default, bayes.toml selects the Bayesian optimiser.
+    /// default.toml is exactly the default, bayes.toml selects the Bayesian optimiser,
+    /// free-run.toml is the default with the free-run fitness.
     #[test]
     fn shipped_training_configs_parse() {
         let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs/train");
@@ -889,6 +1107,14 @@ pub(crate) mod tests {
         let bayes = TrainConfig::load(&dir.join("bayes.toml")).unwrap();
         assert_eq!(bayes.search.method, SearchMethod::Bayes);
         assert_eq!(bayes.bayes, BayesConfig::default());
+        let free_run = TrainConfig::load(&dir.join("free-run.toml")).unwrap();
+        assert_eq!(
+            free_run,
+            TrainConfig {
+                fitness: FitnessMode::free_run(),
+                ..TrainConfig::default()
+            }
+        );
         for name in ["paper.toml", "quick.toml"] {
             TrainConfig::load(&dir.join(name)).unwrap();
         }
@@ -1015,6 +1241,90 @@ pub(crate) mod tests {
         MotionModel::train(&runs(), &cfg, &mut |p| calls.push((p.model, p.iteration))).unwrap();
         assert_eq!(calls.len(), 6 * (cfg.pso.iterations + 1));
         assert_eq!(calls.last(), Some(&(5, cfg.pso.iterations)));
+    }
+
+    /// [`micro_config`] with the free-run fitness over 1 s windows.
+    fn free_run_config() -> TrainConfig {
+        TrainConfig {
+            fitness: FitnessMode::FreeRun {
+                folds: 2,
+                horizon_s: 1.0,
+                heading_length_m: 1.0,
+            },
+            ..micro_config()
+        }
+    }
+
+    /// The free-run fitness is deterministic (the same models and rollout errors on one
+    /// and on two threads), reports both stages of every model, never ends with a
+    /// rollout error above the one-step best's, and keeps the one-step best's
+    /// hyperparameters exactly where no free-run candidate beat them.
+    #[test]
+    fn free_run_training_is_deterministic_and_never_worse_than_one_step() {
+        let cfg = free_run_config();
+        let run = |threads| {
+            let mut calls = Vec::new();
+            let out = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap()
+                .install(|| {
+                    MotionModel::train(&runs(), &cfg, &mut |p| {
+                        calls.push((p.stage, p.model, p.iteration, p.stages))
+                    })
+                    .unwrap()
+                });
+            (out, calls)
+        };
+        let ((a, ra), calls) = run(1);
+        let ((b, rb), _) = run(2);
+        assert_eq!(a, b);
+        assert_eq!(calls.len(), 2 * 6 * (cfg.pso.iterations + 1));
+        assert_eq!(calls.last(), Some(&(1, 5, cfg.pso.iterations, 2)));
+        let one_step = MotionModel::train(&runs(), &micro_config(), &mut |_| {})
+            .unwrap()
+            .1;
+        for ((x, y), plain) in ra.states.iter().zip(&rb.states).zip(&one_step.states) {
+            let (fx, fy) = (x.free_run.as_ref().unwrap(), y.free_run.as_ref().unwrap());
+            assert_eq!(
+                fx,
+                &FreeRunReport {
+                    elapsed_s: fx.elapsed_s,
+                    ..fy.clone()
+                }
+            );
+            assert!(fx.best_error_m <= fx.one_step_best_error_m);
+            assert!(fx.one_step_best_error_m.is_finite() && fx.best_error_m >= 0.0);
+            // Stage 1 of the free-run mode searches the forward-chaining fitness.
+            assert_eq!(x.best_fitness.is_finite(), plain.best_fitness.is_finite());
+            if !fx.improved {
+                assert_eq!(fx.best_error_m, fx.one_step_best_error_m);
+            }
+        }
+        assert!(ra.states.iter().all(|s| s.free_run.is_some()));
+        assert!(one_step.states.iter().all(|s| s.free_run.is_none()));
+    }
+
+    /// The free-run settings are checked, each error naming its field.
+    #[test]
+    fn bad_free_run_settings_name_the_field() {
+        for (text, field) in [
+            ("horizon_s = 0.0", "fitness.horizon_s"),
+            ("horizon_s = nan", "fitness.horizon_s"),
+            ("heading_length_m = -1.0", "fitness.heading_length_m"),
+            ("folds = 0", "fitness.folds"),
+        ] {
+            let toml = format!("[fitness]\nmode = \"free-run\"\n{text}\n");
+            assert!(
+                matches!(
+                    TrainConfig::from_toml(&toml),
+                    Err(SvrError::InvalidTrainConfig { field: f, .. }) if f == field
+                ),
+                "{text}"
+            );
+        }
+        let c = TrainConfig::from_toml("[fitness]\nmode = \"free-run\"\n").unwrap();
+        assert_eq!(c.fitness, FitnessMode::free_run());
     }
 
     #[test]
