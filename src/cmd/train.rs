@@ -260,10 +260,17 @@ pub fn summary(r: &TrainReport) -> String {
             "trajectories"
         },
         r.training_pairs,
-        if r.search_stride > 1 {
+        if r.search_stride > 1 || r.final_stride > 1 {
             format!(
-                " (the search on every {}th, the final fits on all with C / {})",
-                r.search_stride, r.search_stride
+                " (the search on every {}th, the final fits on {} with C x {} / {})",
+                r.search_stride,
+                if r.final_stride > 1 {
+                    format!("every {}th", r.final_stride)
+                } else {
+                    "all".to_string()
+                },
+                r.final_stride,
+                r.search_stride
             )
         } else {
             String::new()

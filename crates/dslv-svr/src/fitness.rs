@@ -142,6 +142,14 @@ pub struct SearchBox {
     /// at 0.1 s (4,200 training pairs) searches 9× faster at 1,400.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub max_pairs: Option<usize>,
+    /// The most pairs the final fit of each state model may use (≥ 10; absent: all).
+    /// With more training pairs, the final fit keeps every k_f-th pair (k_f the smallest
+    /// stride that brings them under the limit) with C · k_f / k (k the search's stride),
+    /// so C weighs each pair's loss as in the search. Fewer pairs give fewer support
+    /// vectors and a proportionally cheaper prediction (the tracking controller predicts
+    /// and differentiates the model hundreds of times per control period).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub final_max_pairs: Option<usize>,
 }
 
 impl Default for SearchBox {
@@ -156,6 +164,7 @@ impl Default for SearchBox {
             c_floor: 1e-3,
             epsilon_cap: Some(0.1),
             max_pairs: Some(DEFAULT_MAX_PAIRS),
+            final_max_pairs: None,
         }
     }
 }
@@ -172,6 +181,7 @@ impl SearchBox {
             c_floor: 1e-3,
             epsilon_cap: None,
             max_pairs: None,
+            final_max_pairs: None,
         }
     }
 
@@ -187,6 +197,11 @@ impl SearchBox {
             && m < 10
         {
             return bad("max_pairs", format!("must be at least 10, got {m}"));
+        }
+        if let Some(m) = self.final_max_pairs
+            && m < 10
+        {
+            return bad("final_max_pairs", format!("must be at least 10, got {m}"));
         }
         let names = ["C", "epsilon", "sigma"];
         for (d, (&lo, &hi)) in self.lower.iter().zip(&self.upper).enumerate() {
@@ -292,7 +307,7 @@ impl Hyperparameters {
             tolerance: solver.tolerance,
             shrinking: solver.shrinking,
             cache_mb: solver.cache_mb,
-            max_iterations: solver.iteration_budget,
+            max_iterations: (solver.iteration_budget > 0).then_some(solver.iteration_budget),
             ..SvrParams::default()
         }
     }
@@ -381,7 +396,7 @@ impl Objective for SvrObjective<'_> {
                 .fetch_add(fit.iterations as u64, Ordering::Relaxed);
             if !fit.converged {
                 self.work.unconverged.fetch_add(1, Ordering::Relaxed);
-                penalised |= self.solver.iteration_budget.is_some();
+                penalised |= self.solver.iteration_budget > 0;
             }
             total += match &fold.validate {
                 None => mse(fit.train_predictions.iter().copied(), y),
@@ -525,12 +540,12 @@ mod tests {
                 work.unconverged.load(Ordering::Relaxed),
             )
         };
-        let (free, free_iters, free_stopped) = score(None, 10.0);
+        let (free, free_iters, free_stopped) = score(0, 10.0);
         assert_eq!(free_stopped, 0);
         assert!(free_iters > 5, "{free_iters} iterations");
-        let (stopped, iters, n_stopped) = score(Some(5), 1.0);
+        let (stopped, iters, n_stopped) = score(5, 1.0);
         assert_eq!((iters, n_stopped), (5, 1));
-        let (penalised, ..) = score(Some(5), 10.0);
+        let (penalised, ..) = score(5, 10.0);
         assert_eq!(penalised, 10.0 * stopped);
         assert!(penalised > free, "{penalised} vs {free}");
     }

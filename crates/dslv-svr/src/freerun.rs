@@ -199,7 +199,7 @@ impl Objective for FreeRunObjective<'_> {
                 .fetch_add(fit.iterations as u64, Ordering::Relaxed);
             if !fit.converged {
                 self.work.unconverged.fetch_add(1, Ordering::Relaxed);
-                penalised |= self.solver.iteration_budget.is_some();
+                penalised |= self.solver.iteration_budget > 0;
             }
             let fixed = &self.fixed[f];
             let candidate = &fit.model;

@@ -59,8 +59,8 @@ pub use model::{
     OLDEST_READABLE_MODEL_VERSION, OneStepModel,
 };
 pub use motion::{
-    DataFingerprint, FreeRunReport, MotionModel, SolverConfig, StateModel, StateReport,
-    TrainConfig, TrainProgress, TrainReport, training_pairs_csv,
+    DEFAULT_ITERATION_BUDGET, DataFingerprint, FreeRunReport, MotionModel, SolverConfig,
+    StateModel, StateReport, TrainConfig, TrainProgress, TrainReport, training_pairs_csv,
 };
 pub use pipeline::{MinMaxScaler, Scaling, split_index};
 pub use pso::{

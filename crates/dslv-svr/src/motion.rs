@@ -21,12 +21,22 @@ use crate::pipeline::{self, MinMaxScaler, Scaling};
 use crate::pso::{Objective, PsoConfig, PsoOutcome, PsoProgress, Swarm};
 use crate::{SquaredDistances, SvrError, SvrModel, SvrParams, fit_precomputed};
 
+/// The default [`SolverConfig::iteration_budget`]: SMO iterations of one fit inside the
+/// search. About 35 per pair at the default `search.max_pairs` (1,400); the fits of a
+/// default search on a 600 s excitation run average 7,000–26,000 iterations per target
+/// (docs/learning.md), so only the far tail meets it.
+pub const DEFAULT_ITERATION_BUDGET: usize = 50_000;
+
 /// The fewest pairs a fit may use (in any fold).
 const MIN_FIT_PAIRS: usize = 4;
 
 /// The free-run stage's searches are seeded `seed + FREE_RUN_SEED_OFFSET + target`, so
 /// they draw other numbers than the one-step stage's `seed + target`.
 const FREE_RUN_SEED_OFFSET: u64 = 100;
+
+fn one() -> usize {
+    1
+}
 
 /// One target's one-step search, kept for the free-run stage and the report.
 struct Searched {
@@ -84,14 +94,14 @@ pub struct SolverConfig {
     /// Kernel storage of one fit, MiB (> 0, default 200): the whole kernel when it fits,
     /// otherwise an LRU row cache of this size. Speed and memory only, never results.
     pub cache_mb: f64,
-    /// SMO iterations a fit inside the search may take (≥ 1; absent: no budget beyond
-    /// LIBSVM's own limit). A fit that reaches it stops there, and the candidate's
-    /// fitness is the stopped model's multiplied by `budget_penalty`: the swarm learns to
-    /// avoid hyperparameters whose solve runs far past its siblings' instead of waiting
-    /// for them. Iteration counts are deterministic, so the search stays reproducible.
-    /// The final refit of the chosen hyperparameters is never budgeted.
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub iteration_budget: Option<usize>,
+    /// SMO iterations a fit inside the search may take (default
+    /// [`DEFAULT_ITERATION_BUDGET`]; 0: no budget beyond LIBSVM's own limit, as in the
+    /// paper's method). A fit that reaches it stops there, and the candidate's fitness is
+    /// the stopped model's multiplied by `budget_penalty`: the search learns to avoid
+    /// hyperparameters whose solve runs far past its siblings' instead of waiting for
+    /// them. Iteration counts are deterministic, so the search stays reproducible. The
+    /// final refit of the chosen hyperparameters is never budgeted.
+    pub iteration_budget: usize,
     /// Factor (≥ 1, default 10) on the fitness of a candidate that met the budget.
     pub budget_penalty: f64,
 }
@@ -103,7 +113,7 @@ impl Default for SolverConfig {
             shrinking: true,
             warm_start: true,
             cache_mb: crate::kernel::DEFAULT_CACHE_MB,
-            iteration_budget: None,
+            iteration_budget: DEFAULT_ITERATION_BUDGET,
             budget_penalty: 10.0,
         }
     }
@@ -180,7 +190,10 @@ impl TrainConfig {
             search: SearchBox::paper(),
             pso: PsoConfig::paper(),
             bayes: BayesConfig::default(),
-            solver: SolverConfig::default(),
+            solver: SolverConfig {
+                iteration_budget: 0,
+                ..SolverConfig::default()
+            },
         }
     }
 
@@ -291,12 +304,6 @@ impl TrainConfig {
             return bad(
                 "solver.cache_mb",
                 format!("must be finite and > 0 (MiB), got {}", self.solver.cache_mb),
-            );
-        }
-        if self.solver.iteration_budget == Some(0) {
-            return bad(
-                "solver.iteration_budget",
-                "must be at least 1, got 0".into(),
             );
         }
         if !(self.solver.budget_penalty.is_finite() && self.solver.budget_penalty >= 1.0) {
@@ -500,8 +507,11 @@ pub struct TrainReport {
     /// Training pairs (all training blocks).
     pub training_pairs: usize,
     /// The search's subsampling stride k (`search.max_pairs`; 1: every pair). The final
-    /// fits use every pair with C / k.
+    /// fits use every k_f-th pair ([`TrainReport::final_stride`]) with C · k_f / k.
     pub search_stride: usize,
+    /// The final fits' subsampling stride k_f (`search.final_max_pairs`; 1: every pair).
+    #[serde(default = "one")]
+    pub final_stride: usize,
     /// Sampling interval of the data \[s\].
     pub sample_interval_s: f64,
     /// Rayon threads used.
@@ -729,8 +739,16 @@ impl MotionModel {
             }
         }
 
-        // The final models: every training pair, C / stride.
-        let full = SquaredDistances::new(&set.x)?;
+        // The final models: every training pair with C / stride, or every
+        // final_stride-th with C · final_stride / stride (search.final_max_pairs).
+        let final_stride = match config.search.final_max_pairs {
+            Some(m) if set.x.len() > m => set.x.len().div_ceil(m),
+            _ => 1,
+        };
+        let final_x: Vec<Vec<f64>> = set.x.iter().step_by(final_stride).cloned().collect();
+        let final_y: [Vec<f64>; 6] =
+            std::array::from_fn(|j| set.y[j].iter().step_by(final_stride).copied().collect());
+        let full = SquaredDistances::new(&final_x)?;
         let mut states = Vec::with_capacity(6);
         let mut reports = Vec::with_capacity(6);
         for (j, (s, free_run)) in searched.into_iter().zip(free_reports).enumerate() {
@@ -738,11 +756,11 @@ impl MotionModel {
             let hyper = hypers[j];
             let fit = fit_precomputed(
                 &full,
-                &set.x,
-                &set.y[j],
+                &final_x,
+                &final_y[j],
                 &SvrParams {
                     max_iterations: None,
-                    c: hyper.params(&config.solver).c / stride as f64,
+                    c: hyper.params(&config.solver).c * final_stride as f64 / stride as f64,
                     ..hyper.params(&config.solver)
                 },
                 None,
@@ -791,6 +809,7 @@ impl MotionModel {
             trajectories: trajectories.len(),
             training_pairs: set.pairs.len(),
             search_stride: stride,
+            final_stride,
             sample_interval_s: set.sample_interval,
             threads: rayon::current_num_threads(),
             states: reports,
@@ -1026,6 +1045,11 @@ pub(crate) mod tests {
 
     #[test]
     fn presets_validate() {
+        assert_eq!(
+            TrainConfig::default().solver.iteration_budget,
+            DEFAULT_ITERATION_BUDGET
+        );
+        assert_eq!(TrainConfig::paper().solver.iteration_budget, 0);
         TrainConfig::default().validate().unwrap();
         TrainConfig::paper().validate().unwrap();
         TrainConfig::quick().validate().unwrap();
@@ -1325,6 +1349,33 @@ pub(crate) mod tests {
         }
         let c = TrainConfig::from_toml("[fitness]\nmode = \"free-run\"\n").unwrap();
         assert_eq!(c.fitness, FitnessMode::free_run());
+    }
+
+    /// `search.final_max_pairs` fits the final models on every k_f-th training pair
+    /// (fewer support vectors), reports k_f, and leaves the search itself unchanged.
+    #[test]
+    fn the_final_fit_cap_thins_the_final_models_only() {
+        let mut cfg = micro_config();
+        cfg.search.final_max_pairs = Some(40);
+        let (m, r) = MotionModel::train(&runs(), &cfg, &mut |_| {}).unwrap();
+        let pairs = r.training_pairs;
+        assert_eq!(r.final_stride, pairs.div_ceil(40));
+        let kept = pairs.div_ceil(r.final_stride);
+        assert!(m.states().iter().all(|s| s.svr.n_support() <= kept));
+        let (_, all) = MotionModel::train(&runs(), &micro_config(), &mut |_| {}).unwrap();
+        assert_eq!(all.final_stride, 1);
+        for (a, b) in r.states.iter().zip(&all.states) {
+            assert_eq!(a.history, b.history);
+        }
+        assert!(
+            r.states.iter().map(|s| s.n_support).sum::<usize>()
+                < all.states.iter().map(|s| s.n_support).sum::<usize>()
+        );
+        cfg.search.final_max_pairs = Some(3);
+        assert!(matches!(
+            cfg.validate(),
+            Err(SvrError::InvalidTrainConfig { field, .. }) if field == "search.final_max_pairs"
+        ));
     }
 
     #[test]
