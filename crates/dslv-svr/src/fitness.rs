@@ -34,6 +34,49 @@ pub enum FitnessMode {
         /// Number of folds, ≥ 1.
         folds: usize,
     },
+    /// Simulation error: first the forward-chaining search of every target's one-step
+    /// fitness, then a second search per target (x, y, θ, vx, vy, ω in turn) whose
+    /// fitness is the mean pose error \[m\] of recursive rollouts of the whole six-model
+    /// motion model over the folds' validation chunks, the other five targets held at
+    /// their best so far (docs/learning.md, "Simulation-error fitness"). A target keeps
+    /// its one-step best unless a candidate of the second search rolls out better.
+    FreeRun {
+        /// Number of forward-chaining folds, ≥ 1 (default 3).
+        #[serde(default = "default_folds")]
+        folds: usize,
+        /// Length of each rollout window \[s\], > 0 (default 10): each fold's validation
+        /// chunk is cut into consecutive windows of this length, each started from the
+        /// recorded state.
+        #[serde(default = "default_horizon_s")]
+        horizon_s: f64,
+        /// The length L \[m\] that turns a heading error into a distance, ≥ 0 (default
+        /// 1): a step's error is √(Δx² + Δy² + (L·Δθ)²).
+        #[serde(default = "default_heading_length_m")]
+        heading_length_m: f64,
+    },
+}
+
+fn default_folds() -> usize {
+    3
+}
+
+fn default_horizon_s() -> f64 {
+    10.0
+}
+
+fn default_heading_length_m() -> f64 {
+    1.0
+}
+
+impl FitnessMode {
+    /// The free-run mode with its defaults: 3 folds, 10 s windows, L = 1 m.
+    pub fn free_run() -> Self {
+        Self::FreeRun {
+            folds: default_folds(),
+            horizon_s: default_horizon_s(),
+            heading_length_m: default_heading_length_m(),
+        }
+    }
 }
 
 impl Default for FitnessMode {
@@ -99,6 +142,14 @@ pub struct SearchBox {
     /// at 0.1 s (4,200 training pairs) searches 9× faster at 1,400.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub max_pairs: Option<usize>,
+    /// The most pairs the final fit of each state model may use (≥ 10; absent: all).
+    /// With more training pairs, the final fit keeps every k_f-th pair (k_f the smallest
+    /// stride that brings them under the limit) with C · k_f / k (k the search's stride),
+    /// so C weighs each pair's loss as in the search. Fewer pairs give fewer support
+    /// vectors and a proportionally cheaper prediction (the tracking controller predicts
+    /// and differentiates the model hundreds of times per control period).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub final_max_pairs: Option<usize>,
 }
 
 impl Default for SearchBox {
@@ -113,6 +164,7 @@ impl Default for SearchBox {
             c_floor: 1e-3,
             epsilon_cap: Some(0.1),
             max_pairs: Some(DEFAULT_MAX_PAIRS),
+            final_max_pairs: None,
         }
     }
 }
@@ -129,6 +181,7 @@ impl SearchBox {
             c_floor: 1e-3,
             epsilon_cap: None,
             max_pairs: None,
+            final_max_pairs: None,
         }
     }
 
@@ -144,6 +197,11 @@ impl SearchBox {
             && m < 10
         {
             return bad("max_pairs", format!("must be at least 10, got {m}"));
+        }
+        if let Some(m) = self.final_max_pairs
+            && m < 10
+        {
+            return bad("final_max_pairs", format!("must be at least 10, got {m}"));
         }
         let names = ["C", "epsilon", "sigma"];
         for (d, (&lo, &hi)) in self.lower.iter().zip(&self.upper).enumerate() {
@@ -249,7 +307,7 @@ impl Hyperparameters {
             tolerance: solver.tolerance,
             shrinking: solver.shrinking,
             cache_mb: solver.cache_mb,
-            max_iterations: solver.iteration_budget,
+            max_iterations: (solver.iteration_budget > 0).then_some(solver.iteration_budget),
             ..SvrParams::default()
         }
     }
@@ -260,11 +318,11 @@ type Rows = (Vec<Vec<f64>>, [Vec<f64>; 6]);
 
 /// One fold's data, shared by every evaluation.
 pub(crate) struct FoldData {
-    dist: SquaredDistances,
-    fit_x: Vec<Vec<f64>>,
-    fit_y: [Vec<f64>; 6],
+    pub dist: SquaredDistances,
+    pub fit_x: Vec<Vec<f64>>,
+    pub fit_y: [Vec<f64>; 6],
     /// `None`: validate in-sample (training MSE).
-    validate: Option<Rows>,
+    pub validate: Option<Rows>,
 }
 
 impl FoldData {
@@ -338,7 +396,7 @@ impl Objective for SvrObjective<'_> {
                 .fetch_add(fit.iterations as u64, Ordering::Relaxed);
             if !fit.converged {
                 self.work.unconverged.fetch_add(1, Ordering::Relaxed);
-                penalised |= self.solver.iteration_budget.is_some();
+                penalised |= self.solver.iteration_budget > 0;
             }
             total += match &fold.validate {
                 None => mse(fit.train_predictions.iter().copied(), y),
@@ -482,12 +540,12 @@ mod tests {
                 work.unconverged.load(Ordering::Relaxed),
             )
         };
-        let (free, free_iters, free_stopped) = score(None, 10.0);
+        let (free, free_iters, free_stopped) = score(0, 10.0);
         assert_eq!(free_stopped, 0);
         assert!(free_iters > 5, "{free_iters} iterations");
-        let (stopped, iters, n_stopped) = score(Some(5), 1.0);
+        let (stopped, iters, n_stopped) = score(5, 1.0);
         assert_eq!((iters, n_stopped), (5, 1));
-        let (penalised, ..) = score(Some(5), 10.0);
+        let (penalised, ..) = score(5, 10.0);
         assert_eq!(penalised, 10.0 * stopped);
         assert!(penalised > free, "{penalised} vs {free}");
     }
