@@ -527,6 +527,15 @@ fn generalisation(
     Ok((g, models))
 }
 
+/// One run of the tracking section: its label, file key, controller and model.
+struct TrackPlan<'m> {
+    label: String,
+    key: String,
+    kind: ControllerKind,
+    model: Option<&'m dslv_svr::AnyModel>,
+    model_file: Option<String>,
+}
+
 /// Desired speed of the tracking section [m/s] (`dslv track`'s default).
 const TRACK_SPEED_MPS: f64 = 0.25;
 
@@ -542,34 +551,33 @@ fn tracking(
     let path = dslv_control::Path::builtin(path_name, TRACK_SPEED_MPS)
         .with_context(|| format!("building the {path_name} path"))?;
     let cfg = dslv_sim::SimConfig::default();
-    let mut plan: Vec<(
-        String,
-        String,
-        ControllerKind,
-        Option<&dslv_svr::AnyModel>,
-        Option<String>,
-    )> = models
+    let mut plan: Vec<TrackPlan<'_>> = models
         .iter()
-        .map(|(m, model)| {
-            (
-                format!("mpc on {}", m.label),
-                format!("mpc-{}", m.label),
-                ControllerKind::Mpc,
-                Some(model),
-                Some(m.model_file.clone()),
-            )
+        .map(|(m, model)| TrackPlan {
+            label: format!("mpc on {}", m.label),
+            key: format!("mpc-{}", m.label),
+            kind: ControllerKind::Mpc,
+            model: Some(model),
+            model_file: Some(m.model_file.clone()),
         })
         .collect();
-    plan.push((
-        "pure pursuit".into(),
-        "pure-pursuit".into(),
-        ControllerKind::PurePursuit,
-        None,
-        None,
-    ));
+    plan.push(TrackPlan {
+        label: "pure pursuit".into(),
+        key: "pure-pursuit".into(),
+        kind: ControllerKind::PurePursuit,
+        model: None,
+        model_file: None,
+    });
     let mut runs = Vec::new();
     let mut tracked_path = path.clone();
-    for (label, key, kind, model, model_file) in plan {
+    for TrackPlan {
+        label,
+        key,
+        kind,
+        model,
+        model_file,
+    } in plan
+    {
         let bar = bars.add(ProgressBar::new((path.length() * 10.0).round() as u64));
         bar.set_style(bar_style("{prefix:>10} [{bar:30}] {pos}/{len} dm {msg}"));
         bar.set_prefix("track");
