@@ -157,6 +157,19 @@ struct Log {
     done: bool,
 }
 
+impl Log {
+    /// The run's metrics, with the per-sample tracking table written to `table`.
+    fn finish(&self, table: &FsPath) -> Result<TrackingMetrics> {
+        let metrics = self
+            .metrics
+            .as_ref()
+            .map(MetricsRecorder::finish)
+            .context("no metrics were recorded")?;
+        write_table(table, &self.rows)?;
+        Ok(metrics)
+    }
+}
+
 /// The controller with the things it is built from, made once the start pose is known
 /// (the path is relative to it).
 struct Steering<'m> {
@@ -392,12 +405,7 @@ pub fn run(args: Args) -> Result<ExitCode> {
     let log = log
         .lock()
         .map_err(|_| anyhow::anyhow!("the tracking log was poisoned"))?;
-    let metrics = log
-        .metrics
-        .as_ref()
-        .map(MetricsRecorder::finish)
-        .context("no metrics were recorded")?;
-    write_table(&table, &log.rows)?;
+    let metrics = log.finish(&table)?;
     println!("{metrics}");
     println!("track: {} samples recorded", recorded);
     cli::wrote(&args.record);
@@ -479,12 +487,7 @@ pub fn track_on_simulator(
     let log = log
         .into_inner()
         .map_err(|_| anyhow::anyhow!("the tracking log was poisoned"))?;
-    let metrics = log
-        .metrics
-        .as_ref()
-        .map(MetricsRecorder::finish)
-        .context("no metrics were recorded")?;
-    write_table(&tracking_table_path(record), &log.rows)?;
+    let metrics = log.finish(&tracking_table_path(record))?;
     Ok(SimTrackRun {
         metrics,
         path: log.path.unwrap_or_else(|| path.clone()),

@@ -6,7 +6,7 @@ use dslv_svr::PoseError;
 
 use super::doc::{Block, Figure, Table};
 use super::format::secs;
-use super::plot::{CYCLE, FigureSpec, Panel, Series, Stroke, TRUTH};
+use super::plot::{CYCLE, FigureSpec, Series, Stroke, TRUTH, ground_plane};
 
 /// What the generalisation experiment measured.
 #[derive(Clone, Debug)]
@@ -173,20 +173,7 @@ pub fn figure_specs(g: &Generalisation) -> Vec<(String, String, FigureSpec)> {
                  run from its first state, in the ground plane (X, Y in m)",
                 t.name
             );
-            let spec = FigureSpec {
-                title: String::new(),
-                panels: vec![Panel {
-                    title: format!("{} in the ground plane", t.name),
-                    x_label: "X [m]".into(),
-                    y_label: "Y [m]".into(),
-                    series,
-                    equal_aspect: true,
-                    focus: Some(0),
-                    ..Panel::default()
-                }],
-                columns: 1,
-                size: (900, 700),
-            };
+            let spec = ground_plane(format!("{} in the ground plane", t.name), series);
             (stem, caption, spec)
         })
         .collect()

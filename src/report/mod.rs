@@ -168,46 +168,37 @@ pub struct Traces {
 pub fn write(dir: &Path, run: &RunReport, progress: &mut dyn FnMut(&str)) -> Result<()> {
     let plots = dir.join("plots");
     fs::create_dir_all(&plots).with_context(|| format!("creating {}", plots.display()))?;
-    let mut figures = Vec::new();
-    for exp in &run.experiments {
-        let mut figs = Vec::new();
-        for (stem, caption, spec) in figures::figure_specs(exp) {
-            progress(&stem);
-            let svg_markup = plot::render(&spec, &plots, &stem)?;
-            figs.push(Figure {
-                caption,
-                svg: format!("plots/{stem}.svg"),
-                png: format!("plots/{stem}.png"),
-                svg_markup,
-            });
-        }
-        figures.push(figs);
-    }
-    let mut gen_figures = Vec::new();
-    if let Some(g) = &run.generalisation {
-        for (stem, caption, spec) in generalisation::figure_specs(g) {
-            progress(&stem);
-            let svg_markup = plot::render(&spec, &plots, &stem)?;
-            gen_figures.push(Figure {
-                caption,
-                svg: format!("plots/{stem}.svg"),
-                png: format!("plots/{stem}.png"),
-                svg_markup,
-            });
-        }
-    }
-    let mut track_figures = Vec::new();
-    if let Some(t) = &run.tracking {
-        let (stem, caption, spec) = tracking::figure_spec(t);
+    // Renders one figure spec into plots/ and links it for the document.
+    let mut render = |(stem, caption, spec): (String, String, plot::FigureSpec)| -> Result<Figure> {
         progress(&stem);
         let svg_markup = plot::render(&spec, &plots, &stem)?;
-        track_figures.push(Figure {
+        Ok(Figure {
             caption,
             svg: format!("plots/{stem}.svg"),
             png: format!("plots/{stem}.png"),
             svg_markup,
-        });
+        })
+    };
+    let mut figures = Vec::new();
+    for exp in &run.experiments {
+        figures.push(
+            figures::figure_specs(exp)
+                .into_iter()
+                .map(&mut render)
+                .collect::<Result<Vec<_>>>()?,
+        );
     }
+    let gen_figures = match &run.generalisation {
+        Some(g) => generalisation::figure_specs(g)
+            .into_iter()
+            .map(&mut render)
+            .collect::<Result<Vec<_>>>()?,
+        None => Vec::new(),
+    };
+    let track_figures = match &run.tracking {
+        Some(t) => vec![render(tracking::figure_spec(t))?],
+        None => Vec::new(),
+    };
     let blocks = tables::document(run, figures, gen_figures, track_figures);
     let title = "dslv reproduce: the seed paper's section 4 on our virtual prototype";
     write_file(&dir.join("report.md"), &render_markdown(&blocks))?;

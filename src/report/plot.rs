@@ -79,6 +79,25 @@ pub struct Panel {
     pub focus: Option<usize>,
 }
 
+/// One ground-plane panel (X, Y in m, equal scales, the y axis fitted to the first
+/// series) as a whole figure: the report's trajectory-over-path plots.
+pub fn ground_plane(title: String, series: Vec<Series>) -> FigureSpec {
+    FigureSpec {
+        title: String::new(),
+        panels: vec![Panel {
+            title,
+            x_label: "X [m]".into(),
+            y_label: "Y [m]".into(),
+            series,
+            equal_aspect: true,
+            focus: Some(0),
+            ..Panel::default()
+        }],
+        columns: 1,
+        size: (900, 700),
+    }
+}
+
 /// A figure: a title and panels laid out in a grid of `columns`.
 #[derive(Clone, Debug, PartialEq)]
 pub struct FigureSpec {

@@ -7,7 +7,7 @@ use dslv_control::TrackingMetrics;
 
 use super::doc::{Block, Figure, Table};
 use super::format::secs;
-use super::plot::{CYCLE, FigureSpec, Panel, Series, Stroke, TRUTH};
+use super::plot::{CYCLE, FigureSpec, Series, Stroke, TRUTH, ground_plane};
 
 /// What the tracking experiment measured.
 #[derive(Clone, Debug)]
@@ -127,20 +127,7 @@ pub fn figure_spec(t: &Tracking) -> (String, String, FigureSpec) {
          the ground plane (X, Y in m)",
         t.path
     );
-    let spec = FigureSpec {
-        title: String::new(),
-        panels: vec![Panel {
-            title: format!("tracking the {} path", t.path),
-            x_label: "X [m]".into(),
-            y_label: "Y [m]".into(),
-            series,
-            equal_aspect: true,
-            focus: Some(0),
-            ..Panel::default()
-        }],
-        columns: 1,
-        size: (900, 700),
-    };
+    let spec = ground_plane(format!("tracking the {} path", t.path), series);
     ("tracking".into(), caption, spec)
 }
 
