@@ -246,6 +246,114 @@ pub fn runs_context(paths: &[PathBuf], resample_flag: &str) -> String {
     )
 }
 
+/// The `--data` runs as the learner saw them, to say a learner's error in the user's
+/// terms: the file, the CSV line or MessagePack record, the column and the flag to use.
+#[derive(Debug, Clone, Copy)]
+pub struct Runs<'a> {
+    /// The files, in the order given (the learner's "trajectory N" is `paths[N]`).
+    pub paths: &'a [PathBuf],
+    /// The trajectories read from them (after any resampling).
+    pub trajectories: &'a [Trajectory],
+    /// Whether they were resampled (then a sample index is no longer a line of the file).
+    pub resampled: bool,
+    /// The command's resampling flag, e.g. `--resample-s S`.
+    pub resample_flag: &'a str,
+}
+
+impl Runs<'_> {
+    /// Turns a learner's error into one that names the file, where in it and what to do;
+    /// errors that are not about one place in one run keep the list of runs as context.
+    pub fn explain(&self, e: dslv_svr::SvrError) -> anyhow::Error {
+        use dslv_svr::SvrError as E;
+        let flag = self.resample_flag;
+        let located = match &e {
+            E::TooFewSamples {
+                trajectory,
+                samples,
+                needed,
+            } => self.file(*trajectory).map(|f| {
+                format!("{f}: {samples} samples, at least {needed} are needed (a longer run)")
+            }),
+            E::NonFiniteSample { trajectory, index } => self
+                .place(*trajectory, *index)
+                .map(|p| format!("{p}: a value is not finite")),
+            E::TimeNotIncreasing { trajectory, index } => self
+                .place(*trajectory, *index)
+                .map(|p| format!("{p}, column t_s: time does not increase")),
+            E::UnevenSampling {
+                trajectory,
+                index,
+                interval_s,
+                median_s,
+            } => self.place(*trajectory, *index).map(|p| {
+                format!(
+                    "{p}, column t_s: {} s since the previous sample, the run's median interval is \
+                     {} s; resample the run with {flag} (or cut it at the gap)",
+                    super::fmt_seconds(*interval_s),
+                    super::fmt_seconds(*median_s)
+                )
+            }),
+            E::SampleIntervalMismatch {
+                trajectory,
+                expected_s,
+                found_s,
+            } => self.file(*trajectory).map(|f| {
+                format!(
+                    "{f}: sampled every {} s, expected {} s (the first run's or the model's step); \
+                     resample it with {flag}",
+                    super::fmt_seconds(*found_s),
+                    super::fmt_seconds(*expected_s)
+                )
+            }),
+            E::MissingInput {
+                trajectory,
+                index,
+                problem,
+                feature,
+            } => self.place(*trajectory, *index).map(|p| {
+                format!(
+                    "{p}, columns cmd_left_*/cmd_right_*: the sample {problem}; {feature} models \
+                     take the recorded track commands (record the run with dslv simulate or dslv \
+                     drive of this version, or train with features = \"forces\")"
+                )
+            }),
+            _ => None,
+        };
+        match located {
+            // The message says all the learner's did, in the file's terms.
+            Some(message) => anyhow::anyhow!(message),
+            None => anyhow::Error::new(e).context(runs_context(self.paths, flag)),
+        }
+    }
+
+    /// The file behind "trajectory `i`".
+    fn file(&self, i: usize) -> Option<String> {
+        self.paths.get(i).map(|p| p.display().to_string())
+    }
+
+    /// "FILE, line L (t = T s)" for a CSV read as it is, "FILE, sample N (t = T s)" otherwise.
+    fn place(&self, i: usize, index: usize) -> Option<String> {
+        let path = self.paths.get(i)?;
+        let t = self
+            .trajectories
+            .get(i)
+            .and_then(|t| t.samples.get(index))
+            .map(|s| format!(" (t = {} s)", super::fmt_seconds(s.t.0)))
+            .unwrap_or_default();
+        let is_csv = path
+            .extension()
+            .is_some_and(|e| e.eq_ignore_ascii_case("csv"));
+        Some(if is_csv && !self.resampled {
+            // Line 1 is the header; sample 0 is on line 2.
+            format!("{}, line {}{t}", path.display(), index + 2)
+        } else if self.resampled {
+            format!("{}, sample {index} after resampling{t}", path.display())
+        } else {
+            format!("{}, sample {index}{t}", path.display())
+        })
+    }
+}
+
 /// Reads trajectory files, each resampled to `resample_s` seconds if given. With
 /// `recover`, a MessagePack file cut short keeps its complete records (and says so).
 pub fn read_trajectories(

@@ -83,6 +83,12 @@ pub fn run(a: Args) -> Result<()> {
     }
     let step = a.resample.then(|| models[0].as_model().sample_interval_s());
     let trajectories = files::read_trajectories(&a.data, step, a.recover)?;
+    let runs = files::Runs {
+        paths: &a.data,
+        trajectories: &trajectories,
+        resampled: step.is_some(),
+        resample_flag: "--resample",
+    };
     let block = match a.block {
         Block::Test => EvalBlock::Test,
         Block::Whole => EvalBlock::Whole,
@@ -105,7 +111,7 @@ pub fn run(a: Args) -> Result<()> {
             }
         }
         let e = evaluate(model, &trajectories, block)
-            .context(files::runs_context(&a.data, "--resample"))
+            .map_err(|e| runs.explain(e))
             .with_context(|| format!("cannot evaluate {}", path.display()))?;
         if e.pairs < MIN_PAIRS {
             bail!(

@@ -343,7 +343,7 @@ pub fn run(args: Args) -> Result<ExitCode> {
             args.controller.name(),
             m.kind(),
             mode,
-            m.as_model().sample_interval_s(),
+            crate::cli::fmt_seconds(m.as_model().sample_interval_s()),
             path.name(),
             path.length(),
             args.speed

@@ -120,16 +120,22 @@ pub fn run(a: Args) -> Result<()> {
     }
     let pool = cli::worker_pool(a.threads)?;
     let trajectories = files::read_trajectories(&a.data, a.resample_s, a.recover)?;
+    let runs = files::Runs {
+        paths: &a.data,
+        trajectories: &trajectories,
+        resampled: a.resample_s.is_some(),
+        resample_flag: "--resample-s S",
+    };
     if let Some(path) = &a.export_pairs {
         let csv = dslv_svr::training_pairs_csv(&trajectories, &config)
-            .context(files::runs_context(&a.data, "--resample-s S"))
+            .map_err(|e| runs.explain(e))
             .context("cannot build the training pairs")?;
         files::write_atomic(path, csv.as_bytes())?;
         cli::wrote(path);
         return Ok(());
     }
     if a.kind != Kind::Svr {
-        return run_baseline(&a, &trajectories, &config, &pool);
+        return run_baseline(&a, runs, &config, &pool);
     }
     let stages: u64 = if matches!(config.fitness, dslv_svr::FitnessMode::FreeRun { .. }) {
         2
@@ -170,7 +176,7 @@ pub fn run(a: Args) -> Result<()> {
                 });
             })
         })
-        .context(files::runs_context(&a.data, "--resample-s S"))
+        .map_err(|e| runs.explain(e))
         .context("training failed")?;
     bar.finish_and_clear();
     model
@@ -201,11 +207,12 @@ fn write_report(path: Option<&Path>, report: &impl serde::Serialize) -> Result<(
 /// `dslv train --kind icr|arx`: identify, save, summarise.
 fn run_baseline(
     a: &Args,
-    trajectories: &[dslv_types::Trajectory],
+    runs: files::Runs<'_>,
     config: &TrainConfig,
     pool: &rayon::ThreadPool,
 ) -> Result<()> {
     let fraction = config.train_fraction;
+    let trajectories = runs.trajectories;
     let (model, report) = pool
         .install(|| match a.kind {
             Kind::Icr => {
@@ -214,7 +221,7 @@ fn run_baseline(
             _ => ArxModel::fit(trajectories, config.features, fraction)
                 .map(|(m, r)| (AnyModel::Arx(m), r)),
         })
-        .context(files::runs_context(&a.data, "--resample-s S"))
+        .map_err(|e| runs.explain(e))
         .with_context(|| format!("cannot identify the {} model", a.kind.kind()))?;
     model
         .save(&a.output)

@@ -196,3 +196,57 @@ fn corrupt_model_and_bad_config_are_clear_errors() {
     assert!(r.stderr.contains("populaton"), "{}", r.stderr);
     assert!(!model.exists(), "no model is written on failure");
 }
+
+/// A learner's complaint about one sample names the file, the CSV line, the column and the
+/// flag that mends it, for `train` and `evaluate` alike (datasets/examples/gappy.csv
+/// misses the samples from 3.0 to 4.4 s: its line 32 follows 2.9 s with 4.5 s).
+#[test]
+fn a_gap_in_a_csv_run_is_reported_by_file_line_column_and_flag() {
+    let dir = tempdir();
+    let gappy = repo_path("datasets/examples/gappy.csv");
+    let model = dir.path().join("m.msgpack");
+    let r = fails_in(
+        dir.path(),
+        &[
+            "train",
+            "--kind",
+            "arx",
+            "--data",
+            s(&gappy),
+            "-o",
+            s(&model),
+        ],
+    );
+    let e = &r.stderr;
+    assert!(
+        e.contains("gappy.csv, line 32 (t = 4.5 s), column t_s"),
+        "{e}"
+    );
+    assert!(e.contains("1.6 s since the previous sample"), "{e}");
+    assert!(e.contains("--resample-s S"), "{e}");
+    assert!(!model.exists(), "no model is written on failure");
+
+    let turn = repo_path("datasets/examples/turn.csv");
+    ok_in(
+        dir.path(),
+        &[
+            "train",
+            "--kind",
+            "arx",
+            "--data",
+            s(&turn),
+            "-o",
+            s(&model),
+        ],
+    );
+    let r = fails_in(
+        dir.path(),
+        &["evaluate", "--model", s(&model), "--data", s(&gappy)],
+    );
+    let e = &r.stderr;
+    assert!(
+        e.contains("gappy.csv, line 32 (t = 4.5 s), column t_s"),
+        "{e}"
+    );
+    assert!(e.contains("--resample"), "{e}");
+}

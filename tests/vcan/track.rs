@@ -44,25 +44,12 @@ fn mpc_on_a_learned_model_drives_the_square_over_socketcan() {
     let dir = WorkDir::new("mpc_drives_the_square_over_socketcan");
     let physics = Path::new(env!("CARGO_MANIFEST_DIR")).join("configs/vehicle/sliding_shear.toml");
     let physics = physics.to_str().expect("UTF-8 path");
-    let exc = dir.file("exc.msgpack");
+    // The committed excitation run (seed 1, 600 s, the default physics: datasets/README.md)
+    // is the training data: simulating one inside the VM's software emulation took a
+    // minute of the suite.
+    let exc = Path::new(env!("CARGO_MANIFEST_DIR")).join("datasets/excitation.msgpack");
     let model = dir.file("icr.msgpack");
     let s = |p: &Path| p.to_str().expect("UTF-8 path").to_string();
-    run(
-        &dir,
-        "simulate",
-        &[
-            "simulate",
-            "--scenario",
-            "excitation",
-            "--duration",
-            "120",
-            "--config",
-            physics,
-            "-o",
-            &s(&exc),
-        ],
-        Duration::from_secs(180),
-    );
     run(
         &dir,
         "train",
