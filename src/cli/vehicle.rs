@@ -5,10 +5,13 @@ use std::path::PathBuf;
 
 use anyhow::{Context, Result};
 use dslv_can::{
-    CanError, FaultSpec, GatewayConfig, Plant, PlantReading, TrackMotion, VehicleEmulator,
+    CanError, FaultSpec, GatewayConfig, Plant, PlantReading, TrackDrive, TrackMotion,
+    VehicleEmulator,
 };
 use dslv_sim::{Scenario, SimConfig, Simulator};
-use dslv_types::{DriveForces, RadiansPerSecond, Seconds, TrackCommand};
+use dslv_types::{
+    BeltSpeeds, DriveForces, MetresPerSecond, Newtons, RadiansPerSecond, Seconds, TrackCommand,
+};
 
 /// [`Plant`] over the dslv-sim simulator: forces (drives in a torque mode) or belt speeds
 /// (drives in cyclic synchronous velocity, held by the simulator's force-limited speed
@@ -33,6 +36,21 @@ impl SimPlant {
     pub fn dt(&self) -> Seconds {
         self.sim.dt()
     }
+
+    /// The state, the sprocket motion and `forces` (the forces applied) after a step.
+    fn reading(&self, forces: DriveForces) -> PlantReading {
+        let tracks = self.sim.tracks();
+        let motion = |t: &dslv_types::TrackTelemetry| TrackMotion {
+            angle: t.sprocket_angle,
+            speed: RadiansPerSecond(t.belt_speed.0 / self.radius_m),
+        };
+        PlantReading {
+            state: self.sim.state(),
+            left: motion(&tracks.left),
+            right: motion(&tracks.right),
+            forces,
+        }
+    }
 }
 
 impl Plant for SimPlant {
@@ -43,17 +61,49 @@ impl Plant for SimPlant {
         for _ in 0..steps {
             applied = self.sim.step(command).map_err(plant_err)?;
         }
-        let tracks = self.sim.tracks();
-        let motion = |t: &dslv_types::TrackTelemetry| TrackMotion {
-            angle: t.sprocket_angle,
-            speed: RadiansPerSecond(t.belt_speed.0 / self.radius_m),
+        Ok(self.reading(applied))
+    }
+
+    /// One track force-driven, the other held at a belt speed (a torque-mode drive on
+    /// its quick-stop ramp beside one still in torque): each simulator step applies the
+    /// speed servo's force for the held belt (`Simulator::forces_for`, the force
+    /// `BeltSpeeds` would apply to it) and the given force to the other.
+    fn step_tracks(
+        &mut self,
+        left: TrackDrive,
+        right: TrackDrive,
+        dt: Seconds,
+    ) -> Result<PlantReading, CanError> {
+        if let Some(command) = TrackDrive::pair(left, right) {
+            return self.step(command, dt);
+        }
+        let speed = |d: TrackDrive| match d {
+            TrackDrive::Speed(v) => v,
+            TrackDrive::Force(_) => MetresPerSecond(0.0),
         };
-        Ok(PlantReading {
-            state: self.sim.state(),
-            left: motion(&tracks.left),
-            right: motion(&tracks.right),
-            forces: applied,
-        })
+        let held = TrackCommand::BeltSpeeds(BeltSpeeds {
+            left: speed(left),
+            right: speed(right),
+        });
+        let steps = (dt.0 / self.sim.dt().0).round().max(1.0) as usize;
+        let plant_err = |e: dslv_sim::SimError| CanError::Plant(e.to_string());
+        let mut applied = DriveForces::default();
+        for _ in 0..steps {
+            let servo = self.sim.forces_for(held);
+            let pick = |d: TrackDrive, servo: Newtons| match d {
+                TrackDrive::Force(f) => f,
+                TrackDrive::Speed(_) => servo,
+            };
+            let forces = DriveForces {
+                left: pick(left, servo.left),
+                right: pick(right, servo.right),
+            };
+            applied = self
+                .sim
+                .step(TrackCommand::Forces(forces))
+                .map_err(plant_err)?;
+        }
+        Ok(self.reading(applied))
     }
 }
 

@@ -34,8 +34,8 @@ pub struct Args {
     #[arg(long)]
     pub dt_ms: Option<f64>,
     /// Inject a fault: `KIND[:left|right][@SECONDS]`, SECONDS after the drive is first
-    /// enabled. KIND: drive-fault, heartbeat-stop, silence, stale-feedback, no-heartbeat,
-    /// wrong-sdo, sdo-silent, bus-off. Repeatable.
+    /// enabled. KIND: drive-fault, status-fault, heartbeat-stop, silence, stale-feedback,
+    /// no-heartbeat, wrong-sdo, sdo-silent, bus-off. Repeatable.
     #[arg(long = "fault")]
     pub faults: Vec<String>,
     /// Stop after this many seconds (default: run until Ctrl-C or SIGTERM).

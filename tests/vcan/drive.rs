@@ -16,8 +16,8 @@ use crate::canopen::{
     sdo_write, state,
 };
 use crate::support::{
-    EMULATOR_DT_MS, LoggedFrame, PROMPT, Proc, Vcan, WorkDir, cansend, parse_candump,
-    parse_candump_line, relaxed_gateway_config, start_candump,
+    EMULATOR_DT_MS, LoggedFrame, PROMPT, Proc, Vcan, WorkDir, cansend, edit_config, parse_candump,
+    parse_candump_line, relaxed_gateway_config, section, start_candump,
 };
 
 /// The `dslv` binary cargo built for these tests.
@@ -30,16 +30,16 @@ pub const CYCLE_US: u64 = 20_000;
 
 /// Exit codes of `dslv drive` (src/cmd/drive.rs).
 const EXIT_SHUTDOWN: i32 = 130;
-const EXIT_SAFETY_STOP: i32 = 3;
+pub(crate) const EXIT_SAFETY_STOP: i32 = 3;
 
 /// How long a safety stop may take from the trigger to `dslv drive` exiting: the detection
 /// timeout (at most 3 s here) plus the stop sequence (two confirmed steps of at most 1.5 s)
 /// plus emulation slack (the emulated drives can lag the bus by a second when starved).
-const STOP_LIMIT: Duration = Duration::from_secs(20);
+pub(crate) const STOP_LIMIT: Duration = Duration::from_secs(20);
 
 /// configs/can/vehicle.toml with timing relaxed for emulation (support.rs), the
 /// navigation node's heartbeat watched, then `overrides`.
-fn test_config(dir: &WorkDir, overrides: &[(&str, i64)]) -> PathBuf {
+pub(crate) fn test_config(dir: &WorkDir, overrides: &[(&str, i64)]) -> PathBuf {
     // The gateway configures and watches the emulated navigation node's heartbeat.
     let mut extra = vec![
         ("navigation_heartbeat_ms", 200),
@@ -83,9 +83,20 @@ impl Rig {
 
     /// As [`Rig::start`], with some `[timing]` values of the test config replaced.
     pub fn start_with(test: &str, faults: &[&str], timing: &[(&str, i64)]) -> Rig {
+        Rig::start_edited(test, faults, timing, |_| {})
+    }
+
+    /// As [`Rig::start_with`], with the rest of the test config changed by `edit`.
+    pub fn start_edited(
+        test: &str,
+        faults: &[&str],
+        timing: &[(&str, i64)],
+        edit: impl FnOnce(&mut toml::Table),
+    ) -> Rig {
         let vcan = Vcan::take();
         let dir = WorkDir::new(test);
         let config = test_config(&dir, timing);
+        edit_config(&config, edit);
         let dump = start_candump(&vcan, &dir, "candump", 0x7FD);
         let mut cmd = Command::new(DSLV);
         cmd.arg("emulate")
@@ -118,6 +129,21 @@ impl Rig {
             rig.emulator.stderr()
         );
         rig
+    }
+
+    /// A rig around a vehicle that is already on the bus: `vehicle` (a process started by
+    /// the caller on `vcan`, for example third-party drives), the capture `dump` and the
+    /// test `config`.
+    pub fn around(vehicle: Proc, dump: Proc, dir: WorkDir, config: PathBuf, vcan: Vcan) -> Rig {
+        Rig {
+            emulator: vehicle,
+            dump,
+            dir,
+            config,
+            vcan,
+            seen: RefCell::new((0, Vec::new())),
+            markers: Cell::new(0),
+        }
     }
 
     /// `dslv drive` on this bus with the test config, recording to `run.msgpack` and
@@ -237,7 +263,7 @@ impl Rig {
 }
 
 /// Index of the first frame after which both drives have reported "operation enabled".
-fn enabled_at(frames: &[(LoggedFrame, Co)]) -> Option<usize> {
+pub(crate) fn enabled_at(frames: &[(LoggedFrame, Co)]) -> Option<usize> {
     let mut seen = [false, false];
     for (i, (_, co)) in frames.iter().enumerate() {
         if let Co::Tpdo1 { node, status, .. } = co {
@@ -259,7 +285,11 @@ fn enabled_at(frames: &[(LoggedFrame, Co)]) -> Option<usize> {
 
 /// The controlwords the gateway sent `node` (RPDO1 or an SDO write of 0x6040), in order,
 /// with consecutive repeats collapsed, from capture index `from` on.
-fn controlwords(frames: &[(LoggedFrame, Co)], node: u8, from: usize) -> Vec<(usize, u16)> {
+pub(crate) fn controlwords(
+    frames: &[(LoggedFrame, Co)],
+    node: u8,
+    from: usize,
+) -> Vec<(usize, u16)> {
     let mut out: Vec<(usize, u16)> = Vec::new();
     for (i, (_, co)) in frames.iter().enumerate().skip(from) {
         let cw = match co {
@@ -285,7 +315,7 @@ fn controlwords(frames: &[(LoggedFrame, Co)], node: u8, from: usize) -> Vec<(usi
 
 /// Asserts the gateway ran the enable sequence for `node`: shutdown, switch on, enable
 /// operation (in that order, each confirmed by the drive's statusword before the next).
-fn assert_enable_sequence(frames: &[(LoggedFrame, Co)], node: u8) {
+pub(crate) fn assert_enable_sequence(frames: &[(LoggedFrame, Co)], node: u8) {
     let cws: Vec<u16> = controlwords(frames, node, 0)
         .iter()
         .map(|(_, c)| *c)
@@ -335,7 +365,7 @@ fn rpdo1_target(co: &Co, node: u8) -> Option<i64> {
 /// Asserts that from capture index `from` on, the gateway brought `node` down safely:
 /// zero torque (velocity mode: zero velocity), quick stop, disable voltage, NMT
 /// pre-operational, in that order, and never a non-zero target after the zero.
-fn assert_safe_stop(frames: &[(LoggedFrame, Co)], node: u8, from: usize) {
+pub(crate) fn assert_safe_stop(frames: &[(LoggedFrame, Co)], node: u8, from: usize) {
     let zero = frames
         .iter()
         .enumerate()
@@ -377,7 +407,7 @@ fn assert_safe_stop(frames: &[(LoggedFrame, Co)], node: u8, from: usize) {
     );
 }
 
-fn assert_stop_reason(code: i32, out: &str, want_code: i32, kinds: &[&str]) {
+pub(crate) fn assert_stop_reason(code: i32, out: &str, want_code: i32, kinds: &[&str]) {
     let reason = out
         .lines()
         .find_map(|l| l.strip_prefix("drive: stop-reason="))
@@ -389,7 +419,7 @@ fn assert_stop_reason(code: i32, out: &str, want_code: i32, kinds: &[&str]) {
     assert_eq!(code, want_code, "exit code of dslv drive\n{out}");
 }
 
-fn end(rig: &mut Rig) {
+pub(crate) fn end(rig: &mut Rig) {
     rig.emulator.signal("TERM");
     rig.emulator.wait_exit(PROMPT);
 }
@@ -1035,4 +1065,219 @@ fn the_stop_waits_for_the_quick_stop_ramp_and_disarms_the_watchdogs() {
         let disarmed = format!("drive: stop: drive {node}: heartbeat consumer 0x1016 disarmed");
         assert!(out.lines().any(|l| l == disarmed), "{disarmed}\n{out}");
     }
+}
+
+/// Issue 13, item 4 over vcan: a drive that faults without an EMCY (`status-fault`, its
+/// 0x603F = 0x2310) is reported by its statusword with the error code the gateway reads
+/// by SDO, and no EMCY is named (before the fix: "EMCY 0x0000 (error reset or no error)").
+#[test]
+#[ignore = "needs a vcan interface: run scripts/vcan-tests"]
+fn a_fault_only_in_the_statusword_is_reported_with_0x603f_read_by_sdo() {
+    let (mut rig, out) = fault_stops_safely(
+        "a_fault_only_in_the_statusword_is_reported_with_0x603f_read_by_sdo",
+        "status-fault:right@1",
+        &["drive-fault"],
+    );
+    let frames = rig.frames();
+    end(&mut rig);
+    let emcy: Vec<_> = frames
+        .iter()
+        .filter(|(_, c)| matches!(c, Co::Emcy { node, .. } if *node == RIGHT))
+        .collect();
+    assert!(emcy.is_empty(), "the drive sent no EMCY: {emcy:?}");
+    let read_603f = frames.iter().any(|(_, c)| {
+        matches!(c, Co::SdoRequest { node, data }
+            if *node == RIGHT && data[..4] == [0x40, 0x3F, 0x60, 0x00])
+    });
+    assert!(
+        read_603f,
+        "no SDO upload of 0x603F from drive {RIGHT}\n{out}"
+    );
+    let reason = out
+        .lines()
+        .find(|l| l.starts_with("drive: ") && l.contains("statusword"))
+        .unwrap_or_else(|| panic!("no statusword in the report\n{out}"));
+    for want in [
+        "statusword 0x0208",
+        "no EMCY received",
+        "error code 0x603F = 0x2310",
+    ] {
+        assert!(reason.contains(want), "{want:?} not in {reason:?}");
+    }
+    assert!(!out.contains("EMCY 0x0000"), "an EMCY named\n{out}");
+}
+
+/// Issue 13, item 3 over vcan: a drive sent to NMT pre-operational by someone else on
+/// the bus (a `cansend` of `000#8002`) ignores RPDOs, so the gateway NMT-starts it again
+/// and runs the stop sequence on it, and says so (before the fix: "NOT confirmed", and
+/// the drive was left enabled). The drives keep going on a connection loss (0x6007 = 0),
+/// as the drive of the issue did.
+#[test]
+#[ignore = "needs a vcan interface: run scripts/vcan-tests"]
+fn a_drive_sent_to_pre_operational_is_started_again_and_stopped() {
+    let mut rig = Rig::start_edited(
+        "a_drive_sent_to_pre_operational_is_started_again_and_stopped",
+        &[],
+        &[],
+        |cfg| {
+            section(cfg, "drive").insert("connection_loss".into(), "none".into());
+        },
+    );
+    let mut drive = rig.drive(&["--left", "800", "--right", "800", "--duration", "30"]);
+    let from = rig.wait_enabled(&drive, 10);
+    cansend(rig.vcan.name(), 0x000, &[NMT_PRE_OPERATIONAL, RIGHT]);
+    let (code, out) = rig.finish(&mut drive, STOP_LIMIT);
+    assert_stop_reason(code, &out, EXIT_SAFETY_STOP, &["drive-nmt", "drive-fault"]);
+    let frames = rig.frames();
+    end(&mut rig);
+    let said = "drive: stop: drive 2: NMT pre-operational ignores RPDOs: NMT start sent to run the stop sequence";
+    assert!(out.lines().any(|l| l == said), "{said}\n{out}");
+    // On the wire: the outside NMT command, then the gateway's NMT start to drive 2,
+    // after which the drive leaves "operation enabled" under the stop's controlwords.
+    let outside = frames[from..]
+        .iter()
+        .position(|(_, c)| {
+            *c == Co::Nmt {
+                cmd: NMT_PRE_OPERATIONAL,
+                node: RIGHT,
+            }
+        })
+        .map(|i| i + from)
+        .expect("the cansend NMT pre-operational in the capture");
+    let restart = frames[outside..]
+        .iter()
+        .position(|(_, c)| {
+            *c == Co::Nmt {
+                cmd: NMT_START,
+                node: RIGHT,
+            }
+        })
+        .map(|i| i + outside)
+        .unwrap_or_else(|| panic!("no NMT start to drive {RIGHT} after it left\n{out}"));
+    let stopped = frames[restart..].iter().any(|(_, c)| {
+        matches!(c, Co::Tpdo1 { node, status, .. } if *node == RIGHT
+            && matches!(state(*status), State::QuickStopActive | State::SwitchOnDisabled))
+    });
+    assert!(stopped, "drive {RIGHT} never left operation enabled\n{out}");
+    for node in [LEFT, RIGHT] {
+        assert_safe_stop(&frames, node, from);
+    }
+}
+
+/// Sprocket angle per encoder increment of the test config's drives \[rad\]: 4096
+/// increments per motor revolution, 1:160.
+const RAD_PER_INCREMENT: f64 = std::f64::consts::TAU / 4096.0 / 160.0;
+/// How closely a recorded sprocket angle matches the one its TPDO2 gives \[rad\].
+const ANGLE_TOL_RAD: f64 = 1e-9;
+
+/// Issue 13, item 2 over vcan, with the emulated drives answering late
+/// (`emulator.tpdo_delay_us`): within the synchronous window 0x1007 (¾ of the 20 ms
+/// cycle) every recorded sample holds the left and right TPDO2 (position) of one SYNC
+/// interval of the capture, stamped at that interval's SYNC; past the window the drives
+/// send nothing, and the gateway stops without a sample (before the fix the window was
+/// not written, the drives sent 16 ms late and samples mixed SYNCs).
+#[test]
+#[ignore = "needs a vcan interface: run scripts/vcan-tests"]
+fn samples_hold_one_syncs_feedback_with_late_drives() {
+    let delayed = |us: i64| {
+        move |cfg: &mut toml::Table| {
+            section(cfg, "emulator").insert("tpdo_delay_us".into(), us.into());
+        }
+    };
+    let mut rig = Rig::start_edited(
+        "samples_hold_one_syncs_feedback_with_late_drives",
+        &[],
+        &[],
+        delayed(12_000),
+    );
+    let mut drive = rig.drive(&["--left", "800", "--right", "400", "--duration", "3"]);
+    let (code, out) = rig.finish(&mut drive, Duration::from_secs(40));
+    assert_stop_reason(code, &out, 0, &["completed"]);
+    let frames = rig.frames();
+    end(&mut rig);
+    let traj = Trajectory::read(rig.record()).expect("recording");
+    // Per SYNC interval of the capture: its SYNC's time and each drive's TPDO2 positions.
+    let mut intervals: Vec<(f64, Vec<i32>, Vec<i32>)> = Vec::new();
+    let mut base = [None, None];
+    for (f, c) in &frames {
+        match c {
+            Co::Sync => intervals.push((f.t_us as f64 / 1e6, Vec::new(), Vec::new())),
+            Co::Tpdo2 { node, position, .. } if [LEFT, RIGHT].contains(node) => {
+                let i = usize::from(*node == RIGHT);
+                base[i].get_or_insert(*position);
+                if let Some(last) = intervals.last_mut() {
+                    if i == 0 { &mut last.1 } else { &mut last.2 }.push(*position);
+                }
+            }
+            _ => {}
+        }
+    }
+    let [Some(b0), Some(b1)] = base else {
+        panic!("no TPDO2 from both drives in the capture");
+    };
+    let angle = |p: i32, b: i32| f64::from(p.wrapping_sub(b)) * RAD_PER_INCREMENT;
+    let mut offsets = Vec::new();
+    let mut moving = 0;
+    for s in &traj.samples {
+        let tracks = s.tracks.expect("track telemetry in every sample");
+        let (l, r) = (tracks.left.sprocket_angle.0, tracks.right.sprocket_angle.0);
+        let matches: Vec<f64> = intervals
+            .iter()
+            .filter(|(_, pl, pr)| {
+                pl.len() == 1
+                    && pr.len() == 1
+                    && (angle(pl[0], b0) - l).abs() < ANGLE_TOL_RAD
+                    && (angle(pr[0], b1) - r).abs() < ANGLE_TOL_RAD
+            })
+            .map(|(t, ..)| *t)
+            .collect();
+        assert!(
+            !matches.is_empty(),
+            "sample at {:.3} s (left {l:.6} rad, right {r:.6} rad) is not one SYNC's feedback",
+            s.t.0
+        );
+        if let [t] = matches[..] {
+            moving += 1;
+            offsets.push(t - s.t.0);
+        }
+    }
+    assert!(moving >= 10, "{moving} samples while moving\n{out}");
+    // Each sample stamped at its own SYNC: one offset between the two clocks, up to the
+    // scheduling jitter, never a cycle (20 ms) apart.
+    offsets.sort_by(f64::total_cmp);
+    let median = offsets[offsets.len() / 2];
+    let half_cycle = CYCLE_US as f64 / 2e6;
+    let off: Vec<_> = offsets
+        .iter()
+        .filter(|o| (*o - median).abs() > half_cycle)
+        .collect();
+    assert!(
+        off.is_empty(),
+        "samples stamped a cycle off their data: {off:?}"
+    );
+
+    // Past the window: no feedback at all, a safe stop, no sample.
+    let mut rig = Rig::start_edited(
+        "samples_hold_one_syncs_feedback_with_late_drives-past-window",
+        &[],
+        &[],
+        delayed(16_000),
+    );
+    let mut drive = rig.drive(&["--left", "800", "--right", "400", "--duration", "3"]);
+    let (code, out) = rig.finish(&mut drive, STOP_LIMIT);
+    let frames = rig.frames();
+    end(&mut rig);
+    assert!(
+        code == 3 || code == 4,
+        "exit {code}: expected a stop without feedback\n{out}"
+    );
+    let late = frames
+        .iter()
+        .filter(|(_, c)| matches!(c, Co::Tpdo1 { .. } | Co::Tpdo2 { .. }))
+        .count();
+    assert_eq!(late, 0, "drives sent TPDOs past the synchronous window");
+    assert!(
+        out.contains(" samples=0 "),
+        "a sample from outside the window\n{out}"
+    );
 }

@@ -13,5 +13,6 @@ mod canopen;
 mod canutils;
 mod drive;
 mod fieldloop;
+mod peer;
 mod support;
 mod track;

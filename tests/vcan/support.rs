@@ -443,6 +443,22 @@ pub fn relaxed_gateway_config(dir: &WorkDir, cycle_us: i64, extra: &[(&str, i64)
     path
 }
 
+/// Rewrites the gateway config at `path` (as written by [`relaxed_gateway_config`]) after
+/// `edit` changed its table, for values outside `[timing]`.
+pub fn edit_config(path: &Path, edit: impl FnOnce(&mut toml::Table)) {
+    let text = std::fs::read_to_string(path).expect("read the test config");
+    let mut cfg: toml::Table = toml::from_str(&text).expect("the test config parses");
+    edit(&mut cfg);
+    std::fs::write(path, toml::to_string(&cfg).expect("serialise")).expect("write config");
+}
+
+/// The `[section]` table of a gateway config, which must exist.
+pub fn section<'a>(cfg: &'a mut toml::Table, name: &str) -> &'a mut toml::Table {
+    cfg.get_mut(name)
+        .and_then(toml::Value::as_table_mut)
+        .unwrap_or_else(|| panic!("[{name}] section"))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -41,7 +41,8 @@ pub use config::{
     TimingConfig, TorqueMode, VehicleConfig,
 };
 pub use device::emulator::{
-    DriveEmulator, FaultKind, FaultSpec, Plant, PlantReading, Side, TrackMotion, VehicleEmulator,
+    DriveEmulator, FaultKind, FaultSpec, Plant, PlantReading, Side, TrackDrive, TrackMotion,
+    VehicleEmulator,
 };
 pub use device::run::{EmulatorReport, run_emulator};
 pub use error::{CanError, ConfigError, SdoAbortCode, SdoError, TransportError};

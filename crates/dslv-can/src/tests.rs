@@ -10,7 +10,9 @@ use dslv_types::{
 };
 
 use crate::config::{GatewayConfig, TorqueMode};
-use crate::device::emulator::{FaultSpec, Plant, PlantReading, Side, TrackMotion, VehicleEmulator};
+use crate::device::emulator::{
+    FaultSpec, Plant, PlantReading, Side, TrackDrive, TrackMotion, VehicleEmulator,
+};
 use crate::error::{CanError, SdoError};
 use crate::master::gateway::{
     BeltSpeedProfile, DriveProfile, DriveReport, Gateway, Phase, StopReason,
@@ -54,15 +56,29 @@ const SERVO_MAX_N: f64 = 1500.0;
 
 impl Plant for FirstOrderPlant {
     fn step(&mut self, command: TrackCommand, dt: Seconds) -> Result<PlantReading, CanError> {
-        let f = match command {
-            TrackCommand::Forces(forces) => [forces.left.0, forces.right.0],
-            // A speed servo: the force that reaches the target speed in this step, limited.
-            TrackCommand::BeltSpeeds(v) => [(0, v.left.0), (1, v.right.0)].map(|(i, v)| {
-                let target = v / self.radius;
+        let (left, right) = match command {
+            TrackCommand::Forces(f) => (TrackDrive::Force(f.left), TrackDrive::Force(f.right)),
+            TrackCommand::BeltSpeeds(v) => (TrackDrive::Speed(v.left), TrackDrive::Speed(v.right)),
+        };
+        self.step_tracks(left, right, dt)
+    }
+
+    /// Each track on its own: a force as given, a speed through a speed servo (the
+    /// force that reaches the target speed in this step, limited).
+    fn step_tracks(
+        &mut self,
+        left: TrackDrive,
+        right: TrackDrive,
+        dt: Seconds,
+    ) -> Result<PlantReading, CanError> {
+        let f = [(0, left), (1, right)].map(|(i, d)| match d {
+            TrackDrive::Force(f) => f.0,
+            TrackDrive::Speed(v) => {
+                let target = v.0 / self.radius;
                 let need = (J * (target - self.omega[i]) / dt.0 + B * self.omega[i]) / self.radius;
                 need.clamp(-SERVO_MAX_N, SERVO_MAX_N)
-            }),
-        };
+            }
+        });
         for (i, f) in f.into_iter().enumerate() {
             self.omega[i] += (f * self.radius - B * self.omega[i]) / J * dt.0;
             self.angle[i] += self.omega[i] * dt.0;
@@ -1492,6 +1508,64 @@ fn the_stop_waits_for_the_quick_stop_ramp_before_disabling() {
         );
     }
     rig.assert_safe_state(&report);
+}
+
+/// Relative tolerance on a measured quick-stop deceleration.
+const DECELERATION_TOL: f64 = 0.15;
+
+/// The deceleration of `right` drive's velocity actual \[0x606C units/s\] over the middle
+/// half of its quick stop (from 75 % to 25 % of the speed it started from), sampled at
+/// every SYNC while it is in "quick stop active", in a torque-mode run whose stop is
+/// requested after 0.5 s.
+fn torque_mode_quick_stop(deceleration: u32) -> (f64, i64, DriveReport, Rig) {
+    let mut c = cfg();
+    c.drive.quick_stop_deceleration = deceleration;
+    c.timing.stop_step_timeout_ms = 1_000;
+    let mut rig = Rig::new(&c, &[], None);
+    rig.run_until_phase(Phase::Run, Duration::from_secs(2));
+    rig.run_for(Duration::from_millis(500));
+    let now = rig.now;
+    rig.gw.stop(now, StopReason::Shutdown);
+    let mut seen: Vec<(f64, i64)> = Vec::new();
+    while !rig.gw.is_done() {
+        assert!(rig.now < now + Duration::from_secs(3), "stop never ended");
+        rig.step();
+        let d = rig.emu.drive(Side::Right);
+        let v = d.dictionary().get(0x606C, 0);
+        if d.state() == Cia402State::QuickStopActive && seen.last().is_none_or(|l| l.1 != v) {
+            seen.push((rig.now.as_secs_f64(), v));
+        }
+    }
+    let report = rig.gw.take_report().unwrap();
+    let start = seen.first().map_or(0, |s| s.1);
+    let at = |frac: f64| {
+        seen.iter()
+            .find(|s| (s.1 as f64) <= frac * start as f64)
+            .copied()
+            .unwrap_or_else(|| panic!("never below {frac} of {start}: {seen:?}"))
+    };
+    let (t1, v1) = at(0.75);
+    let (t2, v2) = at(0.25);
+    ((v1 - v2) as f64 / (t2 - t1), start, report, rig)
+}
+
+#[test]
+fn a_torque_mode_quick_stop_brakes_along_the_ramp_instead_of_coasting() {
+    // The right belt runs at about 290 motor rpm under 500 N; coasting, the rig's belt
+    // loses speed at B/J = 20 /s (half of it in 35 ms). Two ramps slower than that, one
+    // 10x the other: the belt must follow each (the drive's speed loop brakes it along
+    // 0x6085), not coast down at its own rate.
+    for deceleration in [300u32, 1_200] {
+        let (measured, start, report, rig) = torque_mode_quick_stop(deceleration);
+        assert!(start > 200, "the right belt runs: {start}");
+        let want = f64::from(deceleration);
+        assert!(
+            (measured - want).abs() <= DECELERATION_TOL * want,
+            "0x6085 = {deceleration}: the belt decelerated at {measured:.0} units/s"
+        );
+        assert_logged(&report, "drive 2: quick-stop ramp ended");
+        rig.assert_safe_state(&report);
+    }
 }
 
 #[test]

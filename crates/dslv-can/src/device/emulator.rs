@@ -74,6 +74,57 @@ pub trait Plant: Send {
     /// Advance by `dt` under `command`; errors become [`CanError::Plant`]. The reading's
     /// `forces` are the forces applied.
     fn step(&mut self, command: TrackCommand, dt: Seconds) -> Result<PlantReading, CanError>;
+
+    /// Advance by `dt` with each track driven its own way: what the emulator calls. A
+    /// drive in a torque mode whose quick stop follows the 0x6085 ramp runs its speed
+    /// loop while the other track may still be force-driven, so the two can differ.
+    ///
+    /// The default steps [`Plant::step`] when both tracks are driven the same way, and
+    /// errors (a [`CanError::Plant`], which faults both emulated drives) when they are
+    /// not: override it in a plant that can hold one belt's speed while the other is
+    /// force-driven.
+    fn step_tracks(
+        &mut self,
+        left: TrackDrive,
+        right: TrackDrive,
+        dt: Seconds,
+    ) -> Result<PlantReading, CanError> {
+        match TrackDrive::pair(left, right) {
+            Some(command) => self.step(command, dt),
+            None => Err(CanError::Plant(
+                "one track is force-driven while the other holds a belt speed, and this \
+                 plant steps both tracks one way"
+                    .to_string(),
+            )),
+        }
+    }
+}
+
+/// What one track's drive does to the plant for a step: a force (torque mode, or 0 N
+/// from a drive whose power stage is off) or a belt speed its speed loop holds
+/// (velocity mode, or the quick-stop ramp of a drive in any mode).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum TrackDrive {
+    /// Track drive force \[N\].
+    Force(Newtons),
+    /// Belt speed \[m/s\] held by the drive's speed loop.
+    Speed(MetresPerSecond),
+}
+
+impl TrackDrive {
+    /// Both tracks as one [`TrackCommand`] when they are driven the same way; `None`
+    /// when one is force-driven and the other speed-held.
+    pub fn pair(left: TrackDrive, right: TrackDrive) -> Option<TrackCommand> {
+        match (left, right) {
+            (TrackDrive::Force(l), TrackDrive::Force(r)) => {
+                Some(TrackCommand::Forces(DriveForces { left: l, right: r }))
+            }
+            (TrackDrive::Speed(l), TrackDrive::Speed(r)) => {
+                Some(TrackCommand::BeltSpeeds(BeltSpeeds { left: l, right: r }))
+            }
+            _ => None,
+        }
+    }
 }
 
 /// Which track.
@@ -100,6 +151,9 @@ impl Side {
 pub enum FaultKind {
     /// `drive-fault`: the drive faults (EMCY 0x2310 over-current, statusword fault).
     DriveFault,
+    /// `status-fault`: the drive faults as `drive-fault` does (0x603F = 0x2310,
+    /// statusword fault) but sends no EMCY, as a drive whose EMCY is disabled or lost.
+    StatusFault,
     /// `heartbeat-stop`: the drive stops sending heartbeats (PDOs go on).
     HeartbeatStop,
     /// `silence`: the drive goes silent and deaf, like a cut cable.
@@ -121,6 +175,7 @@ impl FaultKind {
     pub fn name(self) -> &'static str {
         match self {
             Self::DriveFault => "drive-fault",
+            Self::StatusFault => "status-fault",
             Self::HeartbeatStop => "heartbeat-stop",
             Self::Silence => "silence",
             Self::StaleFeedback => "stale-feedback",
@@ -131,8 +186,9 @@ impl FaultKind {
         }
     }
 
-    const ALL: [Self; 8] = [
+    const ALL: [Self; 9] = [
         Self::DriveFault,
+        Self::StatusFault,
         Self::HeartbeatStop,
         Self::Silence,
         Self::StaleFeedback,
@@ -555,10 +611,15 @@ impl DriveEmulator {
     }
 
     fn fault(&mut self, now: Duration, code: u16, register: u8, out: &mut Vec<Frame>) {
+        self.fault_quietly(now, code, register);
+        self.emcy(code, register, out);
+    }
+
+    /// Fault with `code` in 0x603F and the statusword, without an EMCY.
+    fn fault_quietly(&mut self, now: Duration, code: u16, register: u8) {
         self.set_state(Cia402State::Fault, now);
         self.od.set(0x603F, 0, i64::from(code));
         self.od.set(0x1001, 0, i64::from(register));
-        self.emcy(code, register, out);
     }
 
     fn emcy(&self, code: u16, register: u8, out: &mut Vec<Frame>) {
@@ -653,17 +714,21 @@ impl DriveEmulator {
         self.od.get(0x6061, 0) as i8
     }
 
-    /// The velocity the speed loop holds now \[units of 0x606C\] in velocity mode (9)
-    /// with NMT operational: target velocity 0x60FF in "operation enabled", the
-    /// quick-stop ramp (0x6085) down to 0 in "quick stop active"; `None` in any other
-    /// mode or state (no speed loop running).
+    /// The velocity the speed loop holds now \[units of 0x606C\] with NMT operational:
+    /// in velocity mode (9) target velocity 0x60FF in "operation enabled"; in every mode
+    /// (9 and the torque modes 4 and 10) the quick-stop ramp (0x6085) down to 0 in
+    /// "quick stop active", so a quick stop brakes the motor along the ramp instead of
+    /// letting it coast; `None` in any other mode or state (no speed loop running).
     pub fn applied_velocity(&self) -> Option<i32> {
-        if self.nmt != NmtState::Operational || self.od.get(0x6060, 0) != i64::from(MODE_CSV) {
+        if self.nmt != NmtState::Operational {
             return None;
         }
+        let mode = self.od.get(0x6060, 0);
         match self.state {
-            Cia402State::OperationEnabled => Some(self.od.get(0x60FF, 0) as i32),
-            Cia402State::QuickStopActive => Some(self.ramp_velocity),
+            Cia402State::OperationEnabled if mode == i64::from(MODE_CSV) => {
+                Some(self.od.get(0x60FF, 0) as i32)
+            }
+            Cia402State::QuickStopActive if matches!(mode, 4 | 9 | 10) => Some(self.ramp_velocity),
             _ => None,
         }
     }
@@ -948,6 +1013,7 @@ impl DriveEmulator {
                 self.faults[i].1 = true;
                 match spec.kind {
                     FaultKind::DriveFault => self.fault(now, EMCY_OVERCURRENT, 0x03, out),
+                    FaultKind::StatusFault => self.fault_quietly(now, EMCY_OVERCURRENT, 0x03),
                     FaultKind::HeartbeatStop => self.heartbeat_stopped = true,
                     FaultKind::Silence => self.silent = true,
                     FaultKind::StaleFeedback => self.stale = true,
@@ -956,11 +1022,9 @@ impl DriveEmulator {
             }
         }
         if let (Some(since), Cia402State::QuickStopActive) = (self.quick_stop_since, self.state) {
-            let (from, ramp) = self.quick_stop_ramp;
-            let left = 1.0 - (now.saturating_sub(since)).as_secs_f64() / ramp.as_secs_f64();
-            self.ramp_velocity = (f64::from(from) * left.max(0.0)).round() as i32;
+            self.advance_ramp(now);
             // Codes 1–4 end in switch on disabled, 5–8 hold standstill in quick stop.
-            if now >= since + ramp && (1..=4).contains(&self.od.get(0x605A, 0)) {
+            if now >= since + self.quick_stop_ramp.1 && (1..=4).contains(&self.od.get(0x605A, 0)) {
                 self.set_state(Cia402State::SwitchOnDisabled, now);
             }
         }
@@ -1014,6 +1078,17 @@ impl DriveEmulator {
                     }
                 }
             }
+        }
+    }
+
+    /// Move the quick-stop ramp's velocity to where it is at `now` (a linear ramp from the
+    /// velocity at the quick stop to 0 in |velocity| / 0x6085); nothing outside "quick
+    /// stop active".
+    fn advance_ramp(&mut self, now: Duration) {
+        if let (Some(since), Cia402State::QuickStopActive) = (self.quick_stop_since, self.state) {
+            let (from, ramp) = self.quick_stop_ramp;
+            let left = 1.0 - (now.saturating_sub(since)).as_secs_f64() / ramp.as_secs_f64();
+            self.ramp_velocity = (f64::from(from) * left.max(0.0)).round() as i32;
         }
     }
 
@@ -1367,38 +1442,25 @@ impl<P: Plant> VehicleEmulator<P> {
         self.right.set_loop_torque(rt);
     }
 
-    /// What the two drives do to the plant now: forces from drives in a torque mode (0 N
-    /// from an idle drive), belt speeds when a drive runs its speed loop (an idle drive
-    /// then holds its belt at 0). A drive in a torque mode with the other in velocity
-    /// mode is an error: a vehicle model steps both tracks one way.
-    fn plant_command(&self) -> Result<TrackCommand, String> {
+    /// What each drive does to its track now: the belt speed its speed loop holds
+    /// (velocity mode, or the quick-stop ramp in any mode), else its force (0 N from an
+    /// idle drive). An idle drive in velocity mode beside a running speed loop holds its
+    /// belt at 0, as a velocity-mode vehicle's drives do between commands.
+    fn track_drives(&self) -> [TrackDrive; 2] {
         let (li, ri) = (self.cfg.drive.invert_left, self.cfg.drive.invert_right);
         let (lv, rv) = (self.left.applied_velocity(), self.right.applied_velocity());
-        let torque_mode = |d: &DriveEmulator| {
-            d.state() == Cia402State::OperationEnabled
-                && d.nmt() == NmtState::Operational
-                && matches!(d.mode(), 4 | 10)
-        };
-        if lv.is_some() || rv.is_some() {
-            for (d, side) in [(&self.left, Side::Left), (&self.right, Side::Right)] {
-                if torque_mode(d) {
-                    return Err(format!(
-                        "the {} drive (node {}) runs torque mode {} while the other runs velocity mode 9: the tracks cannot be stepped together",
-                        side.name(),
-                        d.node(),
-                        d.mode()
-                    ));
-                }
+        let drive = |d: &DriveEmulator, own: Option<i32>, other_loop: bool, invert: bool| match own
+        {
+            Some(v) => TrackDrive::Speed(MetresPerSecond(self.belt_speed(v, invert))),
+            None if other_loop && !matches!(d.mode(), 4 | 10) => {
+                TrackDrive::Speed(MetresPerSecond(0.0))
             }
-            return Ok(TrackCommand::BeltSpeeds(BeltSpeeds {
-                left: MetresPerSecond(self.belt_speed(lv.unwrap_or(0), li)),
-                right: MetresPerSecond(self.belt_speed(rv.unwrap_or(0), ri)),
-            }));
-        }
-        Ok(TrackCommand::Forces(DriveForces {
-            left: Newtons(self.force(self.left.applied_torque(), li)),
-            right: Newtons(self.force(self.right.applied_torque(), ri)),
-        }))
+            None => TrackDrive::Force(Newtons(self.force(d.applied_torque(), invert))),
+        };
+        [
+            drive(&self.left, lv, rv.is_some(), li),
+            drive(&self.right, rv, lv.is_some(), ri),
+        ]
     }
 
     /// Advance the plant to `now` in fixed steps with the commands applied now.
@@ -1422,10 +1484,13 @@ impl<P: Plant> VehicleEmulator<P> {
             }
         }
         while !self.plant_failed && self.plant_time + self.plant_step <= now {
-            let result = self
-                .plant_command()
-                .map_err(CanError::Plant)
-                .and_then(|c| self.plant.step(c, Seconds(self.plant_step.as_secs_f64())));
+            // Each step follows the quick-stop ramps as of its own start.
+            self.left.advance_ramp(self.plant_time);
+            self.right.advance_ramp(self.plant_time);
+            let [left, right] = self.track_drives();
+            let result =
+                self.plant
+                    .step_tracks(left, right, Seconds(self.plant_step.as_secs_f64()));
             match result {
                 Ok(r) => self.reading = r,
                 Err(e) => {
@@ -1520,6 +1585,8 @@ mod tests {
         assert_eq!(f.kind, FaultKind::DriveFault);
         assert_eq!(f.side, Side::Right);
         assert_eq!(f.after, Duration::from_millis(2500));
+        let f = FaultSpec::parse("status-fault:left@1").unwrap();
+        assert_eq!(f.kind, FaultKind::StatusFault);
         let f = FaultSpec::parse("no-heartbeat").unwrap();
         assert_eq!(
             (f.kind, f.side, f.after),
@@ -1741,6 +1808,89 @@ mod tests {
         );
         assert_eq!(v.drive(Side::Left).dictionary().get(0x6077, 0), 109);
         assert_eq!(v.drive(Side::Right).dictionary().get(0x6077, 0), -109);
+    }
+
+    /// A plant that keeps what each of its steps was told, per track.
+    #[derive(Default)]
+    struct Told(Vec<(TrackDrive, TrackDrive)>);
+
+    impl Plant for Told {
+        fn step(&mut self, _c: TrackCommand, _dt: Seconds) -> Result<PlantReading, CanError> {
+            unreachable!("the emulator steps through step_tracks")
+        }
+
+        fn step_tracks(
+            &mut self,
+            left: TrackDrive,
+            right: TrackDrive,
+            _dt: Seconds,
+        ) -> Result<PlantReading, CanError> {
+            self.0.push((left, right));
+            Ok(PlantReading::default())
+        }
+    }
+
+    #[test]
+    fn a_torque_mode_quick_stop_holds_its_belt_on_the_ramp_beside_a_force_driven_track() {
+        let cfg = GatewayConfig::default();
+        let mut v = VehicleEmulator::new(&cfg, Told::default(), &[]).unwrap();
+        let mut out = Vec::new();
+        v.boot(Duration::ZERO, &mut out);
+        let t = Duration::from_millis(1);
+        let mut send =
+            |v: &mut VehicleEmulator<Told>, m: Message| v.handle(t, &m.encode(), &mut out);
+        send(
+            &mut v,
+            Message::Nmt {
+                command: NmtCommand::Start,
+                node: None,
+            },
+        );
+        for n in [1u32, 2] {
+            let node = NodeId::new(n).unwrap();
+            send(&mut v, Message::SdoRequest(node, write(0x6060, 0, 10, 1)));
+            send(&mut v, Message::SdoRequest(node, write(0x6071, 0, 500, 2)));
+            for cw in [6u32, 7, 15] {
+                send(&mut v, Message::SdoRequest(node, write(0x6040, 0, cw, 2)));
+            }
+        }
+        // The left motor runs at 1000 rpm when its quick stop starts: 0x6085 = 50,000
+        // rpm/s takes it to 0 in 20 ms.
+        v.left.set_motion(0, 1000);
+        send(
+            &mut v,
+            Message::SdoRequest(NodeId::new(1).unwrap(), write(0x6040, 0, 2, 2)),
+        );
+        assert_eq!(v.drive(Side::Left).state(), Cia402State::QuickStopActive);
+        v.plant.0.clear();
+        for ms in 2..=30 {
+            v.poll(Duration::from_millis(ms), &mut Vec::new());
+        }
+        let told = &v.plant.0;
+        let speeds: Vec<f64> = told
+            .iter()
+            .filter_map(|(l, _)| match l {
+                TrackDrive::Speed(s) => Some(s.0),
+                TrackDrive::Force(_) => None,
+            })
+            .collect();
+        assert!(speeds.len() >= 15, "the left belt is speed-held: {told:?}");
+        assert!(
+            speeds.windows(2).all(|w| w[1] <= w[0]) && speeds[0] > 0.0,
+            "along a falling ramp: {speeds:?}"
+        );
+        assert!(
+            speeds[speeds.len() - 1] < 0.1 * speeds[0],
+            "down to standstill: {speeds:?}"
+        );
+        // The ramp over, the drive is off by itself (switch on disabled): no force.
+        assert_eq!(v.drive(Side::Left).state(), Cia402State::SwitchOnDisabled);
+        assert_eq!(told.last().unwrap().0, TrackDrive::Force(Newtons(0.0)));
+        assert!(
+            told.iter()
+                .all(|(_, r)| matches!(r, TrackDrive::Force(f) if f.0 > 0.0)),
+            "the right track stays force-driven: {told:?}"
+        );
     }
 
     /// A plant that counts its steps.
