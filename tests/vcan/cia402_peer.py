@@ -112,8 +112,9 @@ def dictionary(node):
     for n in range(4):
         for base, cob in ((0x1400, 0x200), (0x1800, 0x180)):
             rx = base == 0x1400
-            # Factory state: RPDO1/TPDO1 on, others off; TPDO3 event-driven (100 ms).
-            on = n == 0
+            # Factory state: RPDO1 and TPDO1 on, and TPDO3 (statusword, event-driven every
+            # 100 ms) as some drives ship it; the others off.
+            on = n == 0 or (not rx and n == 2)
             subs = {0: ("count", U8, 5),
                     1: ("cob id", U32, (0 if on else 0x8000_0000) | (cob + 0x100 * n + node)),
                     2: ("type", U8, 255 if (rx or n == 2) else 1),
@@ -147,7 +148,8 @@ class Drive:
         network.subscribe(0x80, self.on_sync)
         for cob in (0x200, 0x300, 0x400, 0x500):
             network.subscribe(cob + node, self.on_rpdo)
-        self.stats = {"syncs": 0, "tpdos": 0, "rpdos": 0, "quick stops": 0, "cut ramps": 0}
+        self.stats = {"syncs": 0, "tpdos": 0, "dropped": 0, "rpdos": 0, "quick stops": 0,
+                      "cut ramps": 0, "max age ms": 0}
         self.power_on()
 
     # -- object dictionary access ---------------------------------------------------
@@ -316,11 +318,15 @@ class Drive:
         return self.node.nmt._state == 5
 
     def advance(self, now):
-        """Step the motor from the last step to now."""
+        """Step the motor from the last step to now, and end a finished quick stop."""
         dt = now - self.stepped_to
         if dt > 0:
             self.step_motor(dt, now)
             self.stepped_to = now
+        if self.state == "quick stop" and self.ramp_left(now) == 0:
+            option = self.get(0x605A)
+            if 1 <= option <= 4:
+                self.set_state("switch on disabled", now)
 
     def step_motor(self, dt, now):
         """Advance the motor by dt: torque modes apply the target torque, velocity mode
@@ -410,8 +416,14 @@ class Drive:
                 kind = self.get(0x1800 + n, 2)
                 if cob is None or not 1 <= kind <= 240 or self.sync_count % kind:
                     continue
-                # Beyond the synchronous window a TPDO is dropped (CiA 301).
-                if window and time.monotonic() - timestamp_to_monotonic(timestamp) > window:
+                # Beyond the synchronous window a TPDO is dropped (CiA 301). The SYNC's
+                # age comes from its receive time stamp; a stamp that makes no sense (none,
+                # or from another clock) counts as just received.
+                age = time.monotonic() - timestamp_to_monotonic(timestamp)
+                if 0.0 <= age < 10.0:
+                    self.stats["max age ms"] = max(self.stats["max age ms"], round(age * 1e3))
+                if window and 0.0 <= age < 10.0 and age > window:
+                    self.stats["dropped"] += 1
                     continue
                 self.network.send_message(cob, self.tpdo_data(n))
                 self.stats["tpdos"] += 1
@@ -419,10 +431,6 @@ class Drive:
     # -- timers -------------------------------------------------------------------
     def poll(self, now):
         self.advance(now)
-        if self.state == "quick stop" and self.ramp_left(now) == 0:
-            option = self.get(0x605A)
-            if 1 <= option <= 4:
-                self.set_state("switch on disabled", now)
         if self.enabled_at is not None:
             for f in self.faults:
                 kind, after, fired = f
@@ -460,7 +468,9 @@ class Drive:
     def summary(self):
         s = self.stats
         return (f"peer: drive {self.id}: state {self.state}, nmt {self.node.nmt.state}, "
-                f"{s['syncs']} SYNC, {s['rpdos']} RPDO, {s['tpdos']} TPDO, "
+                f"{s['syncs']} SYNC, {s['rpdos']} RPDO, {s['tpdos']} TPDO "
+                f"({s['dropped']} dropped past the synchronous window; SYNCs handled at most "
+                f"{s['max age ms']} ms after they arrived), "
                 f"{s['quick stops']} quick stops, {s['cut ramps']} ramps cut short")
 
 
@@ -486,7 +496,7 @@ def main():
     p.add_argument("--interface", default="socketcan", help="python-can interface")
     p.add_argument("--nodes", default="1,2")
     p.add_argument("--fault", type=parse_fault, action="append", default=[])
-    p.add_argument("--tick-ms", type=float, default=10.0,
+    p.add_argument("--tick-ms", type=float, default=25.0,
                    help="timer resolution (the motor is stepped to each frame's time too)")
     args = p.parse_args()
     network = canopen.Network()
@@ -511,8 +521,13 @@ def main():
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: stop.set())
     print("peer: ready", flush=True)
+    next_report = time.monotonic() + 2.0
     while not stop.is_set():
         time.sleep(args.tick_ms / 1000.0)
+        if time.monotonic() >= next_report:
+            next_report += 2.0
+            for d in drives:
+                print(d.summary(), file=sys.stderr, flush=True)
         now = time.monotonic()
         with lock:
             for d in drives:

@@ -1167,8 +1167,9 @@ fn a_drive_sent_to_pre_operational_is_started_again_and_stopped() {
 /// Sprocket angle per encoder increment of the test config's drives \[rad\]: 4096
 /// increments per motor revolution, 1:160.
 const RAD_PER_INCREMENT: f64 = std::f64::consts::TAU / 4096.0 / 160.0;
-/// How closely a recorded sprocket angle matches the one its TPDO2 gives \[rad\].
-const ANGLE_TOL_RAD: f64 = 1e-9;
+/// How closely a recorded sprocket angle matches the one its TPDO2 gives \[rad\]: a
+/// quarter increment (a moving belt's position changes by thousands each cycle).
+const ANGLE_TOL_RAD: f64 = 0.25 * RAD_PER_INCREMENT;
 
 /// Issue 13, item 2 over vcan, with the emulated drives answering late
 /// (`emulator.tpdo_delay_us`): within the synchronous window 0x1007 (¾ of the 20 ms

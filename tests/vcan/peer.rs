@@ -26,6 +26,12 @@ const PYTHONPATH_VAR: &str = "DSLV_VCAN_PYTHONPATH";
 /// which under software emulation takes seconds.
 const PEER_START: Duration = Duration::from_secs(60);
 
+/// Control cycle against the peer \[µs\]: 10 Hz. Python in the VM (software emulation,
+/// two emulated cores shared with `dslv drive` and candump) handled SYNCs up to 85 ms
+/// after they arrived: at the 50 Hz of the other tests, and at 20 Hz, most came after the
+/// synchronous window (¾ of the cycle) and it rightly sent no TPDO for them.
+const PEER_CYCLE_US: i64 = 100_000;
+
 /// The peer's drives report velocity in 0.1 rpm (0x60A9 = 0xFFB44700).
 const PEER_UNITS_PER_RPM: f64 = 10.0;
 
@@ -43,6 +49,7 @@ fn start_peer(test: &str, faults: &[&str]) -> Rig {
     let config = test_config(
         &dir,
         &[
+            ("cycle_period_us", PEER_CYCLE_US),
             ("navigation_heartbeat_ms", 0),
             ("navigation_heartbeat_timeout_ms", 0),
         ],
@@ -84,10 +91,11 @@ fn python_canopen_drives_enable_record_and_stop_cleanly() {
     let mut rig = start_peer("python_canopen_drives_enable_record_and_stop_cleanly", &[]);
     let mut drive = rig.drive(&["--left", "800", "--right", "400", "--duration", "3"]);
     let (code, out) = rig.finish(&mut drive, Duration::from_secs(60));
-    assert_stop_reason(code, &out, 0, &["completed"]);
     let frames = rig.frames();
     end(&mut rig);
     let summary = rig.emulator.stdout();
+    let out = format!("{out}--- peer\n{summary}{}", rig.emulator.stderr());
+    assert_stop_reason(code, &out, 0, &["completed"]);
     for node in [LEFT, RIGHT] {
         assert_enable_sequence(&frames, node);
         let cws = controlwords(&frames, node, 0);
@@ -107,7 +115,11 @@ fn python_canopen_drives_enable_record_and_stop_cleanly() {
                 if *n == node && state(*status) == State::SwitchOnDisabled)
         });
         assert!(off_by_itself, "drive {node}: disabled mid-ramp\n{out}");
-        assert_safe_stop(&frames, node, 0);
+        let last_torque = frames
+            .iter()
+            .rposition(|(_, c)| matches!(c, Co::Rpdo1 { node: n, torque, .. } if *n == node && *torque != 0))
+            .unwrap_or_else(|| panic!("drive {node}: no torque commanded"));
+        assert_safe_stop(&frames, node, last_torque);
         let line = summary
             .lines()
             .find(|l| l.starts_with(&format!("peer: drive {node}:")))
@@ -159,9 +171,14 @@ fn python_canopen_drive_fault_stops_the_drives_safely() {
     let mut drive = rig.drive(&["--left", "800", "--right", "800", "--duration", "30"]);
     let from = rig.wait_enabled(&drive, 1);
     let (code, out) = rig.finish(&mut drive, STOP_LIMIT + PEER_START);
-    assert_stop_reason(code, &out, EXIT_SAFETY_STOP, &["drive-fault"]);
     let frames = rig.frames();
     end(&mut rig);
+    let out = format!(
+        "{out}--- peer\n{}{}",
+        rig.emulator.stdout(),
+        rig.emulator.stderr()
+    );
+    assert_stop_reason(code, &out, EXIT_SAFETY_STOP, &["drive-fault"]);
     let emcy = frames
         .iter()
         .any(|(_, c)| matches!(c, Co::Emcy { node, code: 0x2310, .. } if *node == RIGHT));
