@@ -998,9 +998,16 @@ impl DriveEmulator {
                 .drain(..)
                 .partition(|(due, _)| *due <= now);
             self.delayed_tpdos = later;
+            // A TPDO that goes out later than asked (a process that was not scheduled in
+            // time) and so after the synchronous window is dropped, as the window says:
+            // sent, it could reach the master after the next SYNC.
+            let window = Duration::from_micros(self.od.get(0x1007, 0) as u64);
             if self.nmt == NmtState::Operational {
-                for (_, f) in due {
-                    self.emit(out, f);
+                for (due, f) in due {
+                    let sync = due.saturating_sub(self.tpdo_delay);
+                    if window.is_zero() || now <= sync + window {
+                        self.emit(out, f);
+                    }
                 }
             }
         }
@@ -1602,6 +1609,36 @@ mod tests {
         ] {
             assert!(FaultSpec::parse(bad).is_err(), "{bad}");
         }
+    }
+
+    #[test]
+    fn a_delayed_tpdo_that_would_go_out_after_the_synchronous_window_is_dropped() {
+        // TPDO1 on every SYNC, sent 3 ms after it, inside a 3.75 ms window.
+        let tpdo1 = |late: Duration| {
+            let mut d = DriveEmulator::new(NodeId::new(1).unwrap(), 1000, vec![])
+                .with_tpdo_delay(Duration::from_millis(3));
+            d.boot(Duration::ZERO, &mut Vec::new());
+            sdo(&mut d, write(0x1800, 2, 1, 1));
+            sdo(&mut d, write(0x1007, 0, 3_750, 4));
+            let mut out = Vec::new();
+            let nmt = Message::Nmt {
+                command: NmtCommand::Start,
+                node: None,
+            };
+            d.handle(Duration::ZERO, &nmt, &mut out);
+            let sync = Duration::from_millis(10);
+            d.handle(sync, &Message::Sync { counter: None }, &mut out);
+            let mut out = Vec::new();
+            d.poll(sync + Duration::from_millis(3) + late, &mut out);
+            out.iter().filter(|f| f.id() == 0x181).count()
+        };
+        assert_eq!(tpdo1(Duration::ZERO), 1, "on time");
+        assert_eq!(tpdo1(Duration::from_micros(750)), 1, "at the window's end");
+        assert_eq!(
+            tpdo1(Duration::from_millis(2)),
+            0,
+            "polled too late: dropped"
+        );
     }
 
     fn drive() -> DriveEmulator {
