@@ -38,6 +38,11 @@ pub(crate) const EMCY_PLANT: u16 = 0xFF00;
 /// on the bus (it catches up, step by step, at the next frame or timer). Bounds how late
 /// a plant failure is noticed and how many steps one catch-up takes.
 pub(crate) const PLANT_MAX_LAG: Duration = Duration::from_millis(100);
+/// How far past the synchronous window 0x1007 a delayed TPDO may still go out: one pass
+/// of a loop that polls the drive (a rig stepping in 0.5 ms, a real-time loop woken a
+/// little late). Later than that the drive was not scheduled in time, and it drops the
+/// TPDO rather than send it into the next cycle.
+const WINDOW_SLACK: Duration = Duration::from_millis(1);
 /// At most one warning per this interval when the plant skips ahead.
 const SKIP_LOG_EVERY: Duration = Duration::from_secs(5);
 
@@ -1005,7 +1010,7 @@ impl DriveEmulator {
             if self.nmt == NmtState::Operational {
                 for (due, f) in due {
                     let sync = due.saturating_sub(self.tpdo_delay);
-                    if window.is_zero() || now <= sync + window {
+                    if window.is_zero() || now <= sync + window + WINDOW_SLACK {
                         self.emit(out, f);
                     }
                 }
