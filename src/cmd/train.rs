@@ -231,6 +231,18 @@ fn run_baseline(
     write_report(a.report.as_deref(), &report)
 }
 
+/// "2nd", "3rd", "11th", "21st": the English ordinal of `n`.
+fn ordinal(n: usize) -> String {
+    let suffix = match (n % 10, n % 100) {
+        (_, 11..=13) => "th",
+        (1, _) => "st",
+        (2, _) => "nd",
+        (3, _) => "rd",
+        _ => "th",
+    };
+    format!("{n}{suffix}")
+}
+
 /// The summary printed after identifying a baseline.
 pub fn baseline_summary(r: &BaselineReport) -> String {
     let mut s = format!(
@@ -269,10 +281,10 @@ pub fn summary(r: &TrainReport) -> String {
         r.training_pairs,
         if r.search_stride > 1 || r.final_stride > 1 {
             format!(
-                " (the search on every {}th, the final fits on {} with C x {} / {})",
-                r.search_stride,
+                " (the search on every {}, the final fits on {} with C x {} / {})",
+                ordinal(r.search_stride),
                 if r.final_stride > 1 {
-                    format!("every {}th", r.final_stride)
+                    format!("every {}", ordinal(r.final_stride))
                 } else {
                     "all".to_string()
                 },
@@ -306,4 +318,24 @@ pub fn summary(r: &TrainReport) -> String {
         ));
     }
     s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::ordinal;
+
+    #[test]
+    fn ordinals_read_as_english() {
+        let got: Vec<String> = [1, 2, 3, 4, 11, 12, 13, 21, 22, 23, 101, 111]
+            .into_iter()
+            .map(ordinal)
+            .collect();
+        assert_eq!(
+            got,
+            [
+                "1st", "2nd", "3rd", "4th", "11th", "12th", "13th", "21st", "22nd", "23rd",
+                "101st", "111th"
+            ]
+        );
+    }
 }
