@@ -91,6 +91,21 @@ pub struct DriveProgress {
     pub t: f64,
 }
 
+/// Hands every frame already queued on `bus` to the gateway (and the traffic log).
+fn receive_queued<B: CanBus>(
+    bus: &mut B,
+    gw: &mut Gateway,
+    log: &mut Option<TrafficLog>,
+    now: Duration,
+) {
+    while let Ok(Some(f)) = bus.try_recv() {
+        if let Some(l) = log.as_mut() {
+            let _ = l.write(&f);
+        }
+        gw.handle(now, &f);
+    }
+}
+
 fn send_all<B: CanBus>(
     bus: &mut B,
     gw: &mut Gateway,
@@ -168,6 +183,11 @@ pub async fn run_drive<B: CanBus>(
     tokio::pin!(shutdown);
     loop {
         let now = start.elapsed();
+        // Frames already queued arrived before the SYNC this poll may send: they belong to
+        // the cycle that is ending, so they are handled first.
+        if bus_alive {
+            receive_queued(&mut bus, &mut gw, &mut log, now);
+        }
         gw.poll(now);
         let io = gw.drain();
         send_all(&mut bus, &mut gw, &mut log, now, io.frames);
@@ -218,12 +238,7 @@ pub async fn run_drive<B: CanBus>(
                         }
                         gw.handle(now, &f);
                         // Drain whatever else is queued before the next poll.
-                        while let Ok(Some(f)) = bus.try_recv() {
-                            if let Some(l) = log.as_mut() {
-                                let _ = l.write(&f);
-                            }
-                            gw.handle(now, &f);
-                        }
+                        receive_queued(&mut bus, &mut gw, &mut log, now);
                     }
                     Err(e) => {
                         if matches!(e, CanError::Transport(TransportError::Closed)) {
