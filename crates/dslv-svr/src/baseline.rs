@@ -228,6 +228,72 @@ impl IcrModel {
         ]
     }
 
+    /// The six one-step increments of [`predict_next`](OneStepModel::predict_next)
+    /// (Δx_b, Δy_b, Δθ, Δvx, Δvy, Δω, as [`FeatureSet::Commands`]'s targets) from the raw
+    /// `commands` inputs `[cos θ, sin θ, vx, vy, ω, V_l, V_r]`: what the model predicts
+    /// as the prior of an SVR model.
+    pub(crate) fn increments(&self, raw: &[f64]) -> [f64; 6] {
+        self.increments_with_gradient(raw).0
+    }
+
+    /// [`increments`](Self::increments) and their derivatives w.r.t. the seven raw
+    /// inputs, with cos θ and sin θ taken as independent inputs (the feature map's
+    /// Jacobian chains them to θ). With φ = ω_k·dt, h = φ/2 and the drift D = (d_X, d_Y):
+    /// Δx_b = dt·(vx_k cos h − vy_k sin h + c·d_X + s·d_Y),
+    /// Δy_b = dt·(vx_k sin h + vy_k cos h − s·d_X + c·d_Y), Δθ = φ,
+    /// Δvx = vx_k + cos(θ + φ)·d_X + sin(θ + φ)·d_Y − vx,
+    /// Δvy = vy_k − sin(θ + φ)·d_X + cos(θ + φ)·d_Y − vy, Δω = ω_k − ω.
+    pub(crate) fn increments_with_gradient(&self, raw: &[f64]) -> ([f64; 6], [[f64; 7]; 6]) {
+        let dt = self.sample_interval_s;
+        let (c, s) = (raw[0], raw[1]);
+        let belts = [raw[5], raw[6]];
+        let [vxk, vyk, wk] = self.kinematic_velocity(belts);
+        let [ddx, ddy] = self.drift_mps;
+        let g = self.effective_gauge_m();
+        let dw = [-1.0 / g, 1.0 / g];
+        let dvx = [-self.y_right_m / g, self.y_left_m / g];
+        let dvy = [-self.x_icr_m * dw[0], -self.x_icr_m * dw[1]];
+        let phi = wk * dt;
+        let (sh, ch) = (0.5 * phi).sin_cos();
+        let (sp, cp) = phi.sin_cos();
+        // cos(θ + φ), sin(θ + φ) and their derivatives w.r.t. φ.
+        let c1 = c * cp - s * sp;
+        let s1 = s * cp + c * sp;
+        let (dc1, ds1) = (-s1, c1);
+        let t = [
+            dt * (vxk * ch - vyk * sh + c * ddx + s * ddy),
+            dt * (vxk * sh + vyk * ch - s * ddx + c * ddy),
+            phi,
+            vxk + c1 * ddx + s1 * ddy - raw[2],
+            vyk - s1 * ddx + c1 * ddy - raw[3],
+            wk - raw[4],
+        ];
+        let mut d = [[0.0; 7]; 6];
+        d[0][0] = dt * ddx;
+        d[0][1] = dt * ddy;
+        d[1][0] = dt * ddy;
+        d[1][1] = -dt * ddx;
+        // ∂c1/∂c = cp, ∂c1/∂s = −sp, ∂s1/∂c = sp, ∂s1/∂s = cp.
+        d[3][0] = cp * ddx + sp * ddy;
+        d[3][1] = -sp * ddx + cp * ddy;
+        d[3][2] = -1.0;
+        d[4][0] = -sp * ddx + cp * ddy;
+        d[4][1] = -cp * ddx - sp * ddy;
+        d[4][3] = -1.0;
+        d[5][4] = -1.0;
+        for j in 0..2 {
+            let dphi = dt * dw[j];
+            let dh = 0.5 * dphi;
+            d[0][5 + j] = dt * (dvx[j] * ch - vxk * sh * dh - dvy[j] * sh - vyk * ch * dh);
+            d[1][5 + j] = dt * (dvx[j] * sh + vxk * ch * dh + dvy[j] * ch - vyk * sh * dh);
+            d[2][5 + j] = dphi;
+            d[3][5 + j] = dvx[j] + (dc1 * ddx + ds1 * ddy) * dphi;
+            d[4][5 + j] = dvy[j] + (-ds1 * ddx + dc1 * ddy) * dphi;
+            d[5][5 + j] = dw[j];
+        }
+        (t, d)
+    }
+
     pub(crate) fn check(&self) -> Result<(), String> {
         let all = [self.y_left_m, self.y_right_m, self.x_icr_m];
         if !all.iter().chain(&self.drift_mps).all(|v| v.is_finite()) {
@@ -359,7 +425,7 @@ impl ArxModel {
             features,
             pipeline::Scaling::TrainBlock,
             train_fraction,
-            false,
+            crate::Prior::None,
         )?;
         if set.pairs.len() < features.input_len() + 2 {
             return Err(SvrError::NotEnoughPairs {
@@ -526,7 +592,7 @@ fn least_squares<R: AsRef<[f64]>>(
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use dslv_types::{
         BeltSpeeds, DriveForces, MetresPerSecond, Sample, Seconds, Source, TrackCommand,
@@ -537,7 +603,7 @@ mod tests {
 
     /// A run of `truth` driven by belt speeds that change every 3 s through forward
     /// turns both ways, pivots and reverse.
-    fn run_of(truth: &IcrModel, n: usize) -> Trajectory {
+    pub(crate) fn run_of(truth: &IcrModel, n: usize) -> Trajectory {
         let belts = [
             [0.3, 0.5],
             [0.5, 0.3],
@@ -567,7 +633,66 @@ mod tests {
         Trajectory { meta, samples }
     }
 
-    fn truth() -> IcrModel {
+    /// A run of a vehicle whose body velocities follow `truth`'s kinematic ones (plus its
+    /// drift) with a first-order lag of `lag` per step (0: none, as [`run_of`]), driven by
+    /// [`run_of`]'s belt speeds: the transients an ICR prior leaves to its kernels.
+    pub(crate) fn lagged_run(truth: &IcrModel, n: usize, lag: f64) -> Trajectory {
+        let mut run = run_of(truth, n);
+        let mut s = VehicleState::default();
+        for k in 0..n {
+            run.samples[k].state = s;
+            let u = run.samples[k].command.map_or([0.0; 2], |c| c.values());
+            let kin = truth.predict_next(&s, u);
+            let mut next = kin.to_array();
+            let now = s.to_array();
+            for i in 3..6 {
+                next[i] = lag * now[i] + (1.0 - lag) * next[i];
+            }
+            // The pose moves with the mean of the lagged velocities over the step.
+            let (sn, cs) = now[2].sin_cos();
+            let (vx, vy) = (0.5 * (now[3] + next[3]), 0.5 * (now[4] + next[4]));
+            next[0] = now[0] + (vx * cs - vy * sn) * DT;
+            next[1] = now[1] + (vx * sn + vy * cs) * DT;
+            next[2] = now[2] + 0.5 * (now[5] + next[5]) * DT;
+            s = VehicleState::from_array(next);
+        }
+        run
+    }
+
+    /// The ICR increments from the raw inputs are the targets of its own step, and their
+    /// closed-form derivatives agree with central differences.
+    #[test]
+    fn icr_increments_are_its_steps_targets_with_their_derivatives() {
+        const TOL: f64 = 1e-12;
+        const FD_TOL: f64 = 1e-7;
+        let m = truth();
+        for (th, u) in [(0.3, [0.3, 0.5]), (-2.8, [-0.4, 0.2]), (1.6, [0.45, -0.45])] {
+            let s = VehicleState::from_array([1.0, -2.0, th, 0.25, -0.01, 0.07]);
+            let raw = FeatureSet::Commands.inputs(&s, u);
+            let want = FeatureSet::Commands.targets(&s, &m.predict_next(&s, u));
+            let (got, grad) = m.increments_with_gradient(&raw);
+            for (a, b) in got.iter().zip(want) {
+                assert!((a - b).abs() < TOL, "{got:?} vs {want:?}");
+            }
+            for i in 0..7 {
+                let h = 1e-6;
+                let (mut p, mut q) = (raw.clone(), raw.clone());
+                p[i] += h;
+                q[i] -= h;
+                let (tp, tq) = (m.increments(&p), m.increments(&q));
+                for j in 0..6 {
+                    let fd = (tp[j] - tq[j]) / (2.0 * h);
+                    assert!(
+                        (fd - grad[j][i]).abs() < FD_TOL,
+                        "target {j} input {i}: {} vs {fd}",
+                        grad[j][i]
+                    );
+                }
+            }
+        }
+    }
+
+    pub(crate) fn truth() -> IcrModel {
         IcrModel {
             y_left_m: 0.9,
             y_right_m: -0.8,

@@ -18,7 +18,8 @@ use dslv_types::{Trajectory, VehicleState};
 use crate::features::wrap_angle;
 use crate::fitness::{FoldData, SearchBox, Work};
 use crate::motion::SolverConfig;
-use crate::pipeline::{self, MinMaxScaler, Pair};
+use crate::pipeline::{MinMaxScaler, Pair};
+use crate::prior::PriorRef;
 use crate::pso::Objective;
 use crate::{FeatureSet, SvrError, SvrModel, WarmStart, fit_precomputed};
 
@@ -133,13 +134,13 @@ pub(crate) fn rollout_error(
 #[derive(Clone, Copy)]
 pub(crate) struct Predictor<'a> {
     pub features: FeatureSet,
-    pub linear: Option<&'a [Vec<f64>]>,
+    pub prior: Option<PriorRef<'a>>,
     pub input_scaler: &'a MinMaxScaler,
     pub target_scaler: &'a MinMaxScaler,
 }
 
 impl Predictor<'_> {
-    /// The state one step after `state`: target j is the linear prior's value plus the
+    /// The state one step after `state`: target j is the prior's value plus the
     /// unscaled `svr(j, scaled inputs)`.
     pub(crate) fn next(
         &self,
@@ -149,12 +150,9 @@ impl Predictor<'_> {
     ) -> VehicleState {
         let raw = self.features.inputs(state, drive);
         let x = self.input_scaler.scale_row(&raw);
-        let targets: [f64; 6] = std::array::from_fn(|j| {
-            let prior = self
-                .linear
-                .map_or(0.0, |l| pipeline::linear_eval(&l[j], &raw));
-            prior + self.target_scaler.unscale(j, svr(j, &x))
-        });
+        let prior = self.prior.map_or([0.0; 6], |p| p.targets(&raw));
+        let targets: [f64; 6] =
+            std::array::from_fn(|j| prior[j] + self.target_scaler.unscale(j, svr(j, &x)));
         self.features.next_state(state, targets)
     }
 }

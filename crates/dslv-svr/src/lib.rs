@@ -39,6 +39,7 @@ mod kernel;
 mod model;
 mod motion;
 mod pipeline;
+mod prior;
 mod pso;
 mod simd;
 mod smo;
@@ -63,6 +64,7 @@ pub use motion::{
     StateModel, StateReport, TrainConfig, TrainProgress, TrainReport, training_pairs_csv,
 };
 pub use pipeline::{MinMaxScaler, Scaling, split_index};
+pub use prior::Prior;
 pub use pso::{
     Boundary, InertiaSchedule, Objective, PsoConfig, PsoOutcome, PsoProgress, Swarm, Topology,
 };

@@ -4,7 +4,8 @@
 //! A model file is MessagePack, sealed with a CRC-32 ([`dslv_types::seal`]): a map with
 //! `format` = [`MODEL_FORMAT`], `format_version`, `kind` (`svr`, `icr`, `arx`) and
 //! `model`. Version 1 files (before the baselines) have no `kind` and hold an SVR model;
-//! they are still read.
+//! version 2 files cannot hold an SVR model with an ICR prior (version 3); both are still
+//! read.
 
 use std::path::Path;
 
@@ -21,8 +22,9 @@ use crate::pipeline;
 /// The `format` field of a motion-model file.
 pub const MODEL_FORMAT: &str = "dslv-motion-model";
 
-/// The version of the motion-model file format written by this crate (2: a `kind` field).
-pub const MODEL_FORMAT_VERSION: u32 = 2;
+/// The version of the motion-model file format written by this crate (2: a `kind` field;
+/// 3: an SVR model may carry an ICR prior, which a version-2 reader would ignore).
+pub const MODEL_FORMAT_VERSION: u32 = 3;
 
 /// The oldest model file version this crate still reads.
 pub const OLDEST_READABLE_MODEL_VERSION: u32 = 1;
@@ -503,6 +505,14 @@ mod tests {
                 s in state(), l in 0.0f64..120.0, r in 0.0f64..120.0,
             ) {
                 agree(arx(), &s, [l, r]).map_err(TestCaseError::fail)?;
+            }
+
+            #[test]
+            fn svr_icr_prior_jacobian_matches_finite_differences(
+                s in state(), l in -0.45f64..0.45, r in -0.45f64..0.45,
+            ) {
+                agree(crate::motion::tests::tiny_icr_model(), &s, [l, r])
+                    .map_err(TestCaseError::fail)?;
             }
 
             #[test]

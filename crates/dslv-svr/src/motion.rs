@@ -11,6 +11,7 @@ use serde::{Deserialize, Serialize};
 use crate::bayes::{Bayes, BayesConfig};
 use rayon::prelude::*;
 
+use crate::baseline::IcrModel;
 use crate::features::{FeatureChoice, FeatureSet};
 use crate::fitness::{
     FitnessMode, FoldData, Hyperparameters, SearchBox, SearchMethod, SvrObjective, Work,
@@ -18,6 +19,7 @@ use crate::fitness::{
 use crate::freerun::{self, FreeRunObjective, Predictor, Window};
 use crate::model::{AnyModel, Linearisation, ModelKind, OneStepModel};
 use crate::pipeline::{self, MinMaxScaler, Scaling};
+use crate::prior::{Prior, PriorModel, PriorRef};
 use crate::pso::{Objective, PsoConfig, PsoOutcome, PsoProgress, Swarm};
 use crate::{SquaredDistances, SvrError, SvrModel, SvrParams, fit_precomputed};
 
@@ -122,17 +124,19 @@ impl Default for SolverConfig {
 /// Everything that decides how a motion model is trained (a TOML file, see
 /// `configs/train/`). Missing keys take the values of [`TrainConfig::default`].
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
+#[serde(try_from = "TrainConfigKeys")]
 pub struct TrainConfig {
     /// Inputs and targets of the six models (`auto`: the recorded commands for
     /// speed-commanded runs, the developed forces otherwise).
     pub features: FeatureChoice,
-    /// Fit a linear least-squares model of the same features first and let the six SVRs
-    /// learn what it leaves (a semi-parametric model: the linear part carries the
-    /// kinematics that extrapolate, the kernels the nonlinear rest, and where the data
-    /// says nothing the kernels fall back to 0 rather than to a constant). On in the
-    /// default; off in the paper's method.
-    pub linear_prior: bool,
+    /// What the six SVRs learn the residual of ([`Prior`]): `linear` (a least-squares
+    /// linear model of the same features: the linear part carries the kinematics that
+    /// extrapolate, the kernels the nonlinear rest, and where the data says nothing the
+    /// kernels fall back to 0 rather than to a constant), `icr` (the identified ICR
+    /// kinematic model: `commands` features of belt-speed runs only) or `none` (the
+    /// paper's method). The older key `linear_prior = true | false` still reads as
+    /// `linear` | `none`.
+    pub prior: Prior,
     /// Where the min-max scaling comes from.
     pub scaling: Scaling,
     /// Share of each trajectory's samples (from its start) in the training block; the
@@ -150,6 +154,76 @@ pub struct TrainConfig {
     pub solver: SolverConfig,
 }
 
+/// The keys a training config file (or a model file's copy of it) may hold: those of
+/// [`TrainConfig`], plus the older `linear_prior`, which [`TrainConfig`] reads into
+/// `prior`.
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields, default)]
+struct TrainConfigKeys {
+    features: FeatureChoice,
+    prior: Option<Prior>,
+    linear_prior: Option<bool>,
+    scaling: Scaling,
+    train_fraction: f64,
+    fitness: FitnessMode,
+    search: SearchBox,
+    pso: PsoConfig,
+    bayes: BayesConfig,
+    solver: SolverConfig,
+}
+
+impl Default for TrainConfigKeys {
+    fn default() -> Self {
+        let d = TrainConfig::default();
+        Self {
+            features: d.features,
+            prior: None,
+            linear_prior: None,
+            scaling: d.scaling,
+            train_fraction: d.train_fraction,
+            fitness: d.fitness,
+            search: d.search,
+            pso: d.pso,
+            bayes: d.bayes,
+            solver: d.solver,
+        }
+    }
+}
+
+impl TryFrom<TrainConfigKeys> for TrainConfig {
+    type Error = String;
+
+    /// `prior` as given, else `linear_prior` (true: `linear`, false: `none`), else the
+    /// default's; both given must say the same.
+    fn try_from(k: TrainConfigKeys) -> Result<Self, String> {
+        let legacy = |on: bool| if on { Prior::Linear } else { Prior::None };
+        let prior = match (k.prior, k.linear_prior) {
+            (Some(p), Some(on)) if p != legacy(on) => {
+                return Err(format!(
+                    "`linear_prior = {on}` contradicts `prior = \"{}\"`: `linear_prior` is the \
+                     older spelling of `prior` (true is \"linear\", false is \"none\"), give \
+                     only `prior`",
+                    p.name()
+                ));
+            }
+            (Some(p), _) => p,
+            (None, Some(on)) => legacy(on),
+            (None, None) => TrainConfig::default().prior,
+        };
+        Ok(Self {
+            features: k.features,
+            prior,
+            scaling: k.scaling,
+            train_fraction: k.train_fraction,
+            fitness: k.fitness,
+            search: k.search,
+            pso: k.pso,
+            bayes: k.bayes,
+            solver: k.solver,
+        })
+    }
+}
+
 impl Default for TrainConfig {
     /// The honest default: increments from rotation-invariant inputs, scaling from the
     /// training block's quartiles, forward-chaining fitness with 3 folds, a log-scale box with ε
@@ -159,7 +233,7 @@ impl Default for TrainConfig {
     fn default() -> Self {
         Self {
             features: FeatureChoice::Auto,
-            linear_prior: true,
+            prior: Prior::Linear,
             scaling: Scaling::TrainBlockQuartiles,
             train_fraction: 0.7,
             fitness: FitnessMode::default(),
@@ -183,7 +257,7 @@ impl TrainConfig {
     pub fn paper() -> Self {
         Self {
             features: FeatureChoice::Paper,
-            linear_prior: false,
+            prior: Prior::None,
             scaling: Scaling::WholeSeries,
             train_fraction: 0.7,
             fitness: FitnessMode::TrainMse {},
@@ -248,6 +322,12 @@ impl TrainConfig {
                 reason,
             })
         };
+        if self.prior == Prior::Icr
+            && matches!(self.features, FeatureChoice::Paper | FeatureChoice::Forces)
+        {
+            let features = self.features.resolve(&[]);
+            return crate::prior::check_icr_applies(features, None);
+        }
         if !(self.train_fraction > 0.0 && self.train_fraction < 1.0) {
             return bad(
                 "train_fraction",
@@ -335,7 +415,7 @@ pub fn training_pairs_csv(
         features,
         config.scaling,
         config.train_fraction,
-        config.linear_prior,
+        config.prior,
     )?;
     let mut out: Vec<&str> = features.input_names().to_vec();
     out.extend(features.target_names());
@@ -407,6 +487,10 @@ pub struct MotionModel {
     /// prediction the SVRs' is added to; absent without one.
     #[serde(default)]
     linear: Option<Vec<Vec<f64>>>,
+    /// The ICR prior (`prior = "icr"`), whose increments the SVRs' are added to; absent
+    /// without one (model format 3).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    icr_prior: Option<IcrModel>,
     sample_interval_s: f64,
     input_scaler: MinMaxScaler,
     target_scaler: MinMaxScaler,
@@ -546,7 +630,7 @@ impl MotionModel {
             features,
             config.scaling,
             config.train_fraction,
-            config.linear_prior,
+            config.prior,
         )?;
         let (folds, in_sample) = match config.fitness {
             FitnessMode::TrainMse {} => (pipeline::train_fold(&set.pairs), true),
@@ -675,7 +759,7 @@ impl MotionModel {
                 .collect::<Result<_, SvrError>>()?;
             let predictor = Predictor {
                 features,
-                linear: set.linear.as_deref(),
+                prior: set.prior.as_ref().map(PriorModel::as_ref),
                 input_scaler: &set.input_scaler,
                 target_scaler: &set.target_scaler,
             };
@@ -795,7 +879,14 @@ impl MotionModel {
         let model = MotionModel {
             features,
             command_mode: set.command_mode,
-            linear: set.linear.clone(),
+            linear: match &set.prior {
+                Some(PriorModel::Linear(l)) => Some(l.clone()),
+                _ => None,
+            },
+            icr_prior: match &set.prior {
+                Some(PriorModel::Icr(m)) => Some(m.clone()),
+                _ => None,
+            },
             sample_interval_s: set.sample_interval,
             input_scaler: set.input_scaler,
             target_scaler: set.target_scaler,
@@ -822,10 +913,24 @@ impl MotionModel {
     fn predictor(&self) -> Predictor<'_> {
         Predictor {
             features: self.features,
-            linear: self.linear.as_deref(),
+            prior: self.prior(),
             input_scaler: &self.input_scaler,
             target_scaler: &self.target_scaler,
         }
+    }
+
+    /// The fitted prior, if any.
+    fn prior(&self) -> Option<PriorRef<'_>> {
+        match (&self.linear, &self.icr_prior) {
+            (Some(l), _) => Some(PriorRef::Linear(l)),
+            (None, Some(m)) => Some(PriorRef::Icr(m)),
+            (None, None) => None,
+        }
+    }
+
+    /// The identified ICR model the SVRs learn the residual of (`prior = "icr"`).
+    pub fn icr_prior(&self) -> Option<&IcrModel> {
+        self.icr_prior.as_ref()
     }
 
     /// The state one sampling interval after `state` under the drive inputs `drive` =
@@ -915,6 +1020,24 @@ impl MotionModel {
         {
             return Err("the linear prior does not match the feature set".into());
         }
+        if let Some(m) = &self.icr_prior {
+            if self.linear.is_some() {
+                return Err("both a linear and an ICR prior".into());
+            }
+            if self.features != FeatureSet::Commands
+                || self.command_mode != Some(CommandMode::Velocity)
+            {
+                return Err("an ICR prior on other inputs than belt-speed commands".into());
+            }
+            m.check().map_err(|e| format!("the ICR prior: {e}"))?;
+            let dt = OneStepModel::sample_interval_s(m);
+            if (dt - self.sample_interval_s).abs() > 1e-9 * self.sample_interval_s {
+                return Err(format!(
+                    "the ICR prior's step {dt} s is not the model's {} s",
+                    self.sample_interval_s
+                ));
+            }
+        }
         if self.states.len() != 6 {
             return Err(format!("{} state models, expected 6", self.states.len()));
         }
@@ -970,7 +1093,8 @@ impl OneStepModel for MotionModel {
 
     /// Closed form: each SVR's RBF gradient in scaled units, chained through the input
     /// scaling (1/range per column, 0 for a constant one), the target unscaling (×range),
-    /// plus the linear prior's coefficients, then through the feature map and the
+    /// plus the prior's gradient (the linear prior's coefficients, or the ICR
+    /// increments' closed-form derivatives), then through the feature map and the
     /// increments' rotation into the ground frame ([`FeatureSet::next_state`]).
     fn linearise(&self, state: &VehicleState, drive: [f64; 2]) -> Linearisation {
         let raw = self.features.inputs(state, drive);
@@ -983,13 +1107,18 @@ impl OneStepModel for MotionModel {
             })
             .collect();
         let mut grad = vec![0.0; d];
-        let mut targets = [0.0; 6];
+        let (mut targets, prior_grad) = match self.prior() {
+            Some(p) => {
+                let (t, g) = p.targets_with_gradient(&raw);
+                (t, Some(g))
+            }
+            None => ([0.0; 6], None),
+        };
         let dtargets: [Vec<f64>; 6] = std::array::from_fn(|j| {
             let f = self.states[j].svr.predict_with_gradient(&x, &mut grad);
             let out_range = self.target_scaler.max()[j] - self.target_scaler.min()[j];
-            let prior = self.linear.as_ref().map(|l| &l[j]);
-            targets[j] = prior.map_or(0.0, |w| pipeline::linear_eval(w, &raw))
-                + self.target_scaler.unscale(j, f);
+            targets[j] += self.target_scaler.unscale(j, f);
+            let prior = prior_grad.as_ref().map(|g| &g[j]);
             (0..d)
                 .map(|i| prior.map_or(0.0, |w| w[i]) + out_range * grad[i] * inv_range[i])
                 .collect()
@@ -1041,6 +1170,148 @@ pub(crate) mod tests {
                 .unwrap()
                 .0
         })
+    }
+
+    /// Belt-speed commanded runs of a lagged ICR vehicle (see
+    /// [`lagged_run`](crate::baseline::tests::lagged_run)).
+    pub(crate) fn belt_runs() -> Vec<Trajectory> {
+        use crate::baseline::tests::{lagged_run, truth};
+        vec![lagged_run(&truth(), 400, 0.7)]
+    }
+
+    /// One model with the ICR prior trained on [`belt_runs`] with [`tiny_config`].
+    pub(crate) fn tiny_icr_model() -> &'static MotionModel {
+        static MODEL: std::sync::OnceLock<MotionModel> = std::sync::OnceLock::new();
+        MODEL.get_or_init(|| {
+            let cfg = TrainConfig {
+                prior: Prior::Icr,
+                ..tiny_config()
+            };
+            MotionModel::train(&belt_runs(), &cfg, &mut |_| {})
+                .unwrap()
+                .0
+        })
+    }
+
+    /// `linear_prior` still reads as `prior`; both given must agree, and the error says
+    /// why; the ICR prior is refused for inputs other than belt-speed commands, naming
+    /// `prior`.
+    #[test]
+    fn the_older_linear_prior_key_reads_and_contradictions_are_refused() {
+        let read = |t: &str| TrainConfig::from_toml(t);
+        assert_eq!(read("linear_prior = true").unwrap().prior, Prior::Linear);
+        assert_eq!(read("linear_prior = false").unwrap().prior, Prior::None);
+        assert_eq!(read("prior = \"icr\"").unwrap().prior, Prior::Icr);
+        assert_eq!(
+            read("prior = \"none\"\nlinear_prior = false")
+                .unwrap()
+                .prior,
+            Prior::None
+        );
+        assert_eq!(read("").unwrap().prior, TrainConfig::default().prior);
+        for text in [
+            "prior = \"icr\"\nlinear_prior = true",
+            "prior = \"icr\"\nlinear_prior = false",
+            "prior = \"linear\"\nlinear_prior = false",
+        ] {
+            match read(text) {
+                Err(SvrError::ConfigParse { reason }) => {
+                    assert!(
+                        reason.contains("contradicts") && reason.contains("only `prior`"),
+                        "{reason}"
+                    );
+                }
+                other => panic!("{text}: {other:?}"),
+            }
+        }
+        assert!(!TrainConfig::default().to_toml().contains("linear_prior"));
+        for features in ["forces", "paper"] {
+            match read(&format!("features = \"{features}\"\nprior = \"icr\"")) {
+                Err(SvrError::InvalidTrainConfig { field, reason }) => {
+                    assert_eq!(field, "prior");
+                    assert!(reason.contains("`commands`"), "{reason}");
+                }
+                other => panic!("{features}: {other:?}"),
+            }
+        }
+        // `auto` on force-commanded (here: uncommanded) runs resolves to forces: refused
+        // at training.
+        let cfg = TrainConfig {
+            prior: Prior::Icr,
+            ..micro_config()
+        };
+        match MotionModel::train(&runs(), &cfg, &mut |_| {}) {
+            Err(SvrError::InvalidTrainConfig { field, reason }) => {
+                assert_eq!(field, "prior");
+                assert!(reason.contains("belt speeds"), "{reason}");
+            }
+            other => panic!("{other:?}"),
+        }
+    }
+
+    /// An ICR-prior model stores the prior identified on its training block, predicts its
+    /// increments plus the SVRs', and reads back from its file (format 3) predicting
+    /// bit-identically.
+    #[test]
+    fn an_icr_prior_model_adds_its_svrs_to_the_identified_kinematics() {
+        let m = tiny_icr_model();
+        let runs = belt_runs();
+        let (icr, _) = IcrModel::identify(&runs, m.config().train_fraction).unwrap();
+        assert_eq!(m.icr_prior(), Some(&icr));
+        assert!(m.linear.is_none());
+        let s = VehicleState::from_array([0.5, -1.0, 0.4, 0.2, 0.01, -0.03]);
+        let u = [0.3, 0.45];
+        let raw = FeatureSet::Commands.inputs(&s, u);
+        let x = m.input_scaler().scale_row(&raw);
+        let prior = icr.increments(&raw);
+        let targets: [f64; 6] = std::array::from_fn(|j| {
+            prior[j] + m.target_scaler().unscale(j, m.states()[j].svr.predict(&x))
+        });
+        assert_eq!(
+            m.predict_next(&s, u),
+            FeatureSet::Commands.next_state(&s, targets)
+        );
+        let bytes = m.to_bytes().unwrap();
+        let back = MotionModel::from_bytes(&bytes, "m").unwrap();
+        assert_eq!(&back, m);
+        for k in runs[0].samples.iter().step_by(11) {
+            let u = k.command.map_or([0.0; 2], |c| c.values());
+            let (a, b) = (m.predict_next(&k.state, u), back.predict_next(&k.state, u));
+            for (p, q) in a.to_array().iter().zip(b.to_array()) {
+                assert_eq!(p.to_bits(), q.to_bits());
+            }
+        }
+        #[derive(Deserialize)]
+        struct Head {
+            format_version: u32,
+        }
+        let head: Head = rmp_serde::from_slice(&bytes).unwrap();
+        assert_eq!(head.format_version, crate::MODEL_FORMAT_VERSION);
+        assert_eq!(crate::MODEL_FORMAT_VERSION, 3);
+    }
+
+    /// On data the ICR model generated itself the kinematics leave nothing: the grey-box
+    /// model predicts like its prior, and that prior is the generating model.
+    #[test]
+    fn on_its_own_kinematics_the_icr_prior_leaves_the_kernels_nothing() {
+        const TOL: f64 = 1e-9;
+        use crate::baseline::tests::{run_of, truth};
+        let t = truth();
+        let run = run_of(&t, 600);
+        let cfg = TrainConfig {
+            prior: Prior::Icr,
+            ..micro_config()
+        };
+        let (m, _) = MotionModel::train(std::slice::from_ref(&run), &cfg, &mut |_| {}).unwrap();
+        let prior = m.icr_prior().unwrap();
+        assert!((prior.y_left_m - t.y_left_m).abs() < TOL);
+        for k in run.samples.iter().step_by(13) {
+            let u = k.command.map_or([0.0; 2], |c| c.values());
+            let (a, b) = (m.predict_next(&k.state, u), t.predict_next(&k.state, u));
+            for (p, q) in a.to_array().iter().zip(b.to_array()) {
+                assert!((p - q).abs() < TOL, "{a:?} vs {b:?}");
+            }
+        }
     }
 
     #[test]

@@ -5,7 +5,9 @@ use dslv_types::Trajectory;
 use serde::{Deserialize, Serialize};
 
 use crate::SvrError;
+use crate::baseline::IcrModel;
 use crate::features::FeatureSet;
+use crate::prior::{Prior, PriorModel};
 
 /// The fewest samples a trajectory may have (a training and a test block of at least two
 /// samples each, so each block holds a pair).
@@ -312,19 +314,24 @@ pub(crate) struct TrainingSet {
     pub sample_interval: f64,
     /// For the `commands` feature set: the mode of the runs' commands.
     pub command_mode: Option<dslv_types::CommandMode>,
-    /// The linear prior per target (coefficients on the raw inputs, then the intercept),
-    /// already subtracted from the targets; `None` without one.
-    pub linear: Option<Vec<Vec<f64>>>,
+    /// The fitted prior (`prior` in the config), already subtracted from the targets;
+    /// `None` without one.
+    pub prior: Option<PriorModel>,
 }
 
 /// Builds the scaled training set of `trajectories`: the first `train_fraction` of each
-/// trajectory's samples form its training block.
+/// trajectory's samples form its training block, on which `prior` is fitted (the ICR
+/// prior identified).
+///
+/// Errors: the data checks, [`SvrError::InvalidTrainConfig`] on `prior` when the ICR
+/// prior does not apply to `features` or the runs' command mode, and the ICR
+/// identification's errors.
 pub(crate) fn training_set(
     trajectories: &[Trajectory],
     features: FeatureSet,
     scaling: Scaling,
     train_fraction: f64,
-    linear_prior: bool,
+    prior: Prior,
 ) -> Result<TrainingSet, SvrError> {
     let sample_interval = check_trajectories(trajectories)?;
     let command_mode = check_inputs(features, trajectories)?;
@@ -338,21 +345,34 @@ pub(crate) fn training_set(
             all_pairs.extend(block_pairs(features, ti, tr, k, tr.samples.len()));
         }
     }
-    // The linear prior: fitted on the training block, subtracted from every target, so the
+    // The prior: fitted on the training block, subtracted from every target, so the
     // SVRs (and their scaling) see only what it leaves.
-    let linear = linear_prior.then(|| {
-        let inputs: Vec<&[f64]> = pairs.iter().map(|p| p.input.as_slice()).collect();
-        (0..6)
-            .map(|j| {
-                let y: Vec<f64> = pairs.iter().map(|p| p.target[j]).collect();
-                linear_fit(&inputs, &y)
-            })
-            .collect::<Vec<_>>()
-    });
-    if let Some(lin) = &linear {
+    let prior = match prior {
+        Prior::None => None,
+        Prior::Linear => {
+            let inputs: Vec<&[f64]> = pairs.iter().map(|p| p.input.as_slice()).collect();
+            Some(PriorModel::Linear(
+                (0..6)
+                    .map(|j| {
+                        let y: Vec<f64> = pairs.iter().map(|p| p.target[j]).collect();
+                        linear_fit(&inputs, &y)
+                    })
+                    .collect(),
+            ))
+        }
+        Prior::Icr => {
+            crate::prior::check_icr_applies(features, command_mode)?;
+            Some(PriorModel::Icr(
+                IcrModel::identify(trajectories, train_fraction)?.0,
+            ))
+        }
+    };
+    if let Some(model) = &prior {
+        let prior = model.as_ref();
         for p in pairs.iter_mut().chain(all_pairs.iter_mut()) {
-            for (j, w) in lin.iter().enumerate() {
-                p.target[j] -= linear_eval(w, &p.input);
+            let t = prior.targets(&p.input);
+            for (target, v) in p.target.iter_mut().zip(t) {
+                *target -= v;
             }
         }
     }
@@ -396,7 +416,7 @@ pub(crate) fn training_set(
         y,
         sample_interval,
         command_mode,
-        linear,
+        prior,
     })
 }
 
@@ -601,7 +621,7 @@ pub(crate) mod tests {
             FeatureSet::Paper,
             Scaling::TrainBlock,
             1.0 - 1e-9,
-            false,
+            Prior::None,
         )
         .unwrap();
         let trs = [&a, &b];
@@ -657,7 +677,7 @@ pub(crate) mod tests {
             FeatureSet::Paper,
             Scaling::TrainBlock,
             0.7,
-            false,
+            Prior::None,
         )
         .unwrap();
         let train_max_x = a.samples[..k]
@@ -676,8 +696,14 @@ pub(crate) mod tests {
         for row in &set.x {
             assert!(row.iter().all(|v| (0.0..=1.0).contains(v)));
         }
-        let whole =
-            training_set(&[a], FeatureSet::Paper, Scaling::WholeSeries, 0.7, false).unwrap();
+        let whole = training_set(
+            &[a],
+            FeatureSet::Paper,
+            Scaling::WholeSeries,
+            0.7,
+            Prior::None,
+        )
+        .unwrap();
         assert!(whole.input_scaler.max()[0] > train_max_x);
     }
 
@@ -728,7 +754,7 @@ pub(crate) mod tests {
             FeatureSet::Paper,
             Scaling::TrainBlockQuartiles,
             0.7,
-            false,
+            Prior::None,
         )
         .unwrap();
         let train_x: Vec<f64> = a.samples[..k - 1].iter().map(|s| s.state.x.0).collect();
@@ -748,7 +774,7 @@ pub(crate) mod tests {
             FeatureSet::Forces,
             Scaling::TrainBlock,
             0.99,
-            false,
+            Prior::None,
         )
         .unwrap();
         for folds in [
