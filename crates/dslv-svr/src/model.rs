@@ -516,6 +516,14 @@ mod tests {
             }
 
             #[test]
+            fn svr_icr_lag_prior_jacobian_matches_finite_differences(
+                s in state(), l in -0.45f64..0.45, r in -0.45f64..0.45,
+            ) {
+                agree(crate::motion::tests::tiny_icr_lag_model(), &s, [l, r])
+                    .map_err(TestCaseError::fail)?;
+            }
+
+            #[test]
             fn svr_jacobian_matches_finite_differences(
                 s in state(), l in 0.0f64..120.0, r in 0.0f64..120.0,
             ) {

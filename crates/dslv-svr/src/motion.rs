@@ -133,7 +133,8 @@ pub struct TrainConfig {
     /// linear model of the same features: the linear part carries the kinematics that
     /// extrapolate, the kernels the nonlinear rest, and where the data says nothing the
     /// kernels fall back to 0 rather than to a constant), `icr` (the identified ICR
-    /// kinematic model: `commands` features of belt-speed runs only) or `none` (the
+    /// kinematic model: `commands` features of belt-speed runs only; `icr-lag` the same
+    /// with a first-order lag of the velocities) or `none` (the
     /// paper's method). The older key `linear_prior = true | false` still reads as
     /// `linear` | `none`.
     pub prior: Prior,
@@ -322,7 +323,7 @@ impl TrainConfig {
                 reason,
             })
         };
-        if self.prior == Prior::Icr
+        if matches!(self.prior, Prior::Icr | Prior::IcrLag)
             && matches!(self.features, FeatureChoice::Paper | FeatureChoice::Forces)
         {
             let features = self.features.resolve(&[]);
@@ -491,6 +492,9 @@ pub struct MotionModel {
     /// without one (model format 3).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     icr_prior: Option<IcrModel>,
+    /// With `icr_prior` (`prior = "icr-lag"`): the lag factors of vx, vy, ω.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    icr_lag: Option<[f64; 3]>,
     sample_interval_s: f64,
     input_scaler: MinMaxScaler,
     target_scaler: MinMaxScaler,
@@ -884,7 +888,11 @@ impl MotionModel {
                 _ => None,
             },
             icr_prior: match &set.prior {
-                Some(PriorModel::Icr(m)) => Some(m.clone()),
+                Some(PriorModel::Icr(m) | PriorModel::IcrLag(m, _)) => Some(m.clone()),
+                _ => None,
+            },
+            icr_lag: match &set.prior {
+                Some(PriorModel::IcrLag(_, k)) => Some(*k),
                 _ => None,
             },
             sample_interval_s: set.sample_interval,
@@ -923,12 +931,16 @@ impl MotionModel {
     fn prior(&self) -> Option<PriorRef<'_>> {
         match (&self.linear, &self.icr_prior) {
             (Some(l), _) => Some(PriorRef::Linear(l)),
-            (None, Some(m)) => Some(PriorRef::Icr(m)),
+            (None, Some(m)) => Some(match self.icr_lag {
+                Some(k) => PriorRef::IcrLag(m, k),
+                None => PriorRef::Icr(m),
+            }),
             (None, None) => None,
         }
     }
 
-    /// The identified ICR model the SVRs learn the residual of (`prior = "icr"`).
+    /// The identified ICR model the SVRs learn the residual of (`prior = "icr"` or
+    /// `"icr-lag"`).
     pub fn icr_prior(&self) -> Option<&IcrModel> {
         self.icr_prior.as_ref()
     }
@@ -1030,6 +1042,13 @@ impl MotionModel {
                 return Err("an ICR prior on other inputs than belt-speed commands".into());
             }
             m.check().map_err(|e| format!("the ICR prior: {e}"))?;
+            if let Some(k) = self.icr_lag
+                && k.iter().any(|v| !(0.0..=1.0).contains(v))
+            {
+                return Err(format!(
+                    "the ICR prior's lag factors {k:?} are not in [0, 1]"
+                ));
+            }
             let dt = OneStepModel::sample_interval_s(m);
             if (dt - self.sample_interval_s).abs() > 1e-9 * self.sample_interval_s {
                 return Err(format!(
@@ -1193,6 +1212,20 @@ pub(crate) mod tests {
         })
     }
 
+    /// One model with the lagged ICR prior trained on [`belt_runs`] with [`tiny_config`].
+    pub(crate) fn tiny_icr_lag_model() -> &'static MotionModel {
+        static MODEL: std::sync::OnceLock<MotionModel> = std::sync::OnceLock::new();
+        MODEL.get_or_init(|| {
+            let cfg = TrainConfig {
+                prior: Prior::IcrLag,
+                ..tiny_config()
+            };
+            MotionModel::train(&belt_runs(), &cfg, &mut |_| {})
+                .unwrap()
+                .0
+        })
+    }
+
     /// `linear_prior` still reads as `prior`; both given must agree, and the error says
     /// why; the ICR prior is refused for inputs other than belt-speed commands, naming
     /// `prior`.
@@ -1288,6 +1321,25 @@ pub(crate) mod tests {
         let head: Head = rmp_serde::from_slice(&bytes).unwrap();
         assert_eq!(head.format_version, crate::MODEL_FORMAT_VERSION);
         assert_eq!(crate::MODEL_FORMAT_VERSION, 3);
+    }
+
+    /// The lagged ICR prior recovers the lag of a vehicle whose velocities move 30 % of
+    /// the way to the kinematic ones per step, and reads back from its file.
+    #[test]
+    fn the_lagged_icr_prior_identifies_the_lag() {
+        const LAG_TOL: f64 = 0.01;
+        let m = tiny_icr_lag_model();
+        let k = m.icr_lag.unwrap();
+        for v in k {
+            assert!((v - 0.3).abs() < LAG_TOL, "{k:?}");
+        }
+        assert!(m.icr_prior().is_some() && m.linear.is_none());
+        let back = MotionModel::from_bytes(&m.to_bytes().unwrap(), "m").unwrap();
+        assert_eq!(&back, m);
+        assert_eq!(
+            TrainConfig::from_toml("prior = \"icr-lag\"").unwrap().prior,
+            Prior::IcrLag
+        );
     }
 
     /// On data the ICR model generated itself the kinematics leave nothing: the grey-box

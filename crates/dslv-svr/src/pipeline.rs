@@ -366,6 +366,12 @@ pub(crate) fn training_set(
                 IcrModel::identify(trajectories, train_fraction)?.0,
             ))
         }
+        Prior::IcrLag => {
+            crate::prior::check_icr_applies(features, command_mode)?;
+            let m = IcrModel::identify(trajectories, train_fraction)?.0;
+            let k = crate::prior::identify_lag(&m, &pairs);
+            Some(PriorModel::IcrLag(m, k))
+        }
     };
     if let Some(model) = &prior {
         let prior = model.as_ref();

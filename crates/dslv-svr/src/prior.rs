@@ -31,6 +31,12 @@ pub enum Prior {
     /// slip it leaves, and fall back to the kinematics far from the data. Only for the
     /// `commands` features of belt-speed commanded runs.
     Icr,
+    /// The ICR kinematics with a first-order lag: each body velocity moves the fraction
+    /// k_i (identified by least squares on the training pairs, in \[0, 1\]) of the way
+    /// to the ICR model's next velocity in one step, and the pose moves with the mean of
+    /// the current and the next velocity. Only for the `commands` features of
+    /// belt-speed commanded runs.
+    IcrLag,
 }
 
 impl Prior {
@@ -40,6 +46,7 @@ impl Prior {
             Self::None => "none",
             Self::Linear => "linear",
             Self::Icr => "icr",
+            Self::IcrLag => "icr-lag",
         }
     }
 }
@@ -52,6 +59,8 @@ pub(crate) enum PriorModel {
     /// The identified kinematic model; its increments are a function of the raw
     /// `commands` inputs ([`IcrModel::increments`]).
     Icr(IcrModel),
+    /// The identified kinematic model and the lag factors k of vx, vy, ω.
+    IcrLag(IcrModel, [f64; 3]),
 }
 
 /// A fitted prior, borrowed from a model or a training set.
@@ -59,6 +68,7 @@ pub(crate) enum PriorModel {
 pub(crate) enum PriorRef<'a> {
     Linear(&'a [Vec<f64>]),
     Icr(&'a IcrModel),
+    IcrLag(&'a IcrModel, [f64; 3]),
 }
 
 impl PriorModel {
@@ -66,6 +76,7 @@ impl PriorModel {
         match self {
             Self::Linear(l) => PriorRef::Linear(l),
             Self::Icr(m) => PriorRef::Icr(m),
+            Self::IcrLag(m, k) => PriorRef::IcrLag(m, *k),
         }
     }
 }
@@ -76,6 +87,7 @@ impl PriorRef<'_> {
         match self {
             Self::Linear(l) => std::array::from_fn(|j| pipeline::linear_eval(&l[j], raw)),
             Self::Icr(m) => m.increments(raw),
+            Self::IcrLag(m, k) => lagged(m, &k, raw).0,
         }
     }
 
@@ -89,6 +101,10 @@ impl PriorRef<'_> {
             ),
             Self::Icr(m) => {
                 let (t, g) = m.increments_with_gradient(raw);
+                (t, std::array::from_fn(|j| g[j].to_vec()))
+            }
+            Self::IcrLag(m, k) => {
+                let (t, g) = lagged(m, &k, raw);
                 (t, std::array::from_fn(|j| g[j].to_vec()))
             }
         }
@@ -120,4 +136,61 @@ pub(crate) fn check_icr_applies(
         field: "prior".into(),
         reason,
     })
+}
+
+/// The lag factors k of vx, vy, ω: the least-squares slope through the origin of each
+/// velocity increment of `pairs` on the ICR model's, clamped to \[0, 1\] (1 when the ICR
+/// model's increments are all 0).
+pub(crate) fn identify_lag(m: &IcrModel, pairs: &[pipeline::Pair]) -> [f64; 3] {
+    let mut num = [0.0; 3];
+    let mut den = [0.0; 3];
+    for p in pairs {
+        let t = m.increments(&p.input);
+        for i in 0..3 {
+            num[i] += t[3 + i] * p.target[3 + i];
+            den[i] += t[3 + i] * t[3 + i];
+        }
+    }
+    std::array::from_fn(|i| {
+        if den[i] > 0.0 {
+            (num[i] / den[i]).clamp(0.0, 1.0)
+        } else {
+            1.0
+        }
+    })
+}
+
+/// The lagged ICR increments and their derivatives w.r.t. the raw inputs: Δv_i = k_i ·
+/// (the ICR model's Δv_i), the mean velocities v̄ = v + Δv/2, ω̄ = ω + Δω/2, and with
+/// h = ω̄·dt/2: Δx_b = dt·(v̄x cos h − v̄y sin h), Δy_b = dt·(v̄x sin h + v̄y cos h),
+/// Δθ = ω̄·dt.
+fn lagged(m: &IcrModel, k: &[f64; 3], raw: &[f64]) -> ([f64; 6], [[f64; 7]; 6]) {
+    let dt = crate::model::OneStepModel::sample_interval_s(m);
+    let (t, g) = m.increments_with_gradient(raw);
+    let mut out = [0.0; 6];
+    let mut d = [[0.0; 7]; 6];
+    // Velocity increments and the mean velocities (index 0: vx, 1: vy, 2: ω).
+    let mut mean = [0.0; 3];
+    let mut dmean = [[0.0; 7]; 3];
+    for i in 0..3 {
+        out[3 + i] = k[i] * t[3 + i];
+        for c in 0..7 {
+            d[3 + i][c] = k[i] * g[3 + i][c];
+            dmean[i][c] = 0.5 * d[3 + i][c];
+        }
+        mean[i] = raw[2 + i] + 0.5 * out[3 + i];
+        dmean[i][2 + i] += 1.0;
+    }
+    let h = 0.5 * dt * mean[2];
+    let (sh, ch) = h.sin_cos();
+    out[0] = dt * (mean[0] * ch - mean[1] * sh);
+    out[1] = dt * (mean[0] * sh + mean[1] * ch);
+    out[2] = dt * mean[2];
+    for c in 0..7 {
+        let dh = 0.5 * dt * dmean[2][c];
+        d[0][c] = dt * (dmean[0][c] * ch - dmean[1][c] * sh - (mean[0] * sh + mean[1] * ch) * dh);
+        d[1][c] = dt * (dmean[0][c] * sh + dmean[1][c] * ch + (mean[0] * ch - mean[1] * sh) * dh);
+        d[2][c] = dt * dmean[2][c];
+    }
+    (out, d)
 }
