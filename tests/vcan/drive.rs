@@ -362,6 +362,32 @@ fn rpdo1_target(co: &Co, node: u8) -> Option<i64> {
     }
 }
 
+/// Index of the disable voltage (0x0000) that follows the quick stop at frame `quick`
+/// for `node`, asserting the drive ended its quick-stop ramp by itself first ("switch on
+/// disabled" in a TPDO1 between the two): a disable voltage mid-ramp would cut it.
+pub(crate) fn assert_ramp_ended_before_disable(
+    frames: &[(LoggedFrame, Co)],
+    cws: &[(usize, u16)],
+    node: u8,
+    quick: usize,
+    out: &str,
+) -> usize {
+    let disable = cws
+        .iter()
+        .find(|(i, c)| *c == CW_DISABLE_VOLTAGE && *i > quick)
+        .map(|(i, _)| *i)
+        .unwrap_or_else(|| panic!("drive {node}: no disable voltage: {cws:04x?}"));
+    let off_by_itself = frames[quick..disable].iter().any(|(_, c)| {
+        matches!(c, Co::Tpdo1 { node: n, status, .. }
+            if *n == node && state(*status) == State::SwitchOnDisabled)
+    });
+    assert!(
+        off_by_itself,
+        "drive {node}: disable voltage before the drive ended its ramp\n{out}"
+    );
+    disable
+}
+
 /// Asserts that from capture index `from` on, the gateway brought `node` down safely:
 /// zero torque (velocity mode: zero velocity), quick stop, disable voltage, NMT
 /// pre-operational, in that order, and never a non-zero target after the zero.
@@ -1028,19 +1054,7 @@ fn the_stop_waits_for_the_quick_stop_ramp_and_disarms_the_watchdogs() {
             .find(|(_, c)| *c == CW_QUICK_STOP)
             .map(|(i, _)| *i)
             .unwrap_or_else(|| panic!("drive {node}: no quick stop: {cws:04x?}"));
-        let disable = cws
-            .iter()
-            .find(|(i, c)| *c == CW_DISABLE_VOLTAGE && *i > quick)
-            .map(|(i, _)| *i)
-            .unwrap_or_else(|| panic!("drive {node}: no disable voltage: {cws:04x?}"));
-        let off_by_itself = frames[quick..disable].iter().any(|(_, c)| {
-            matches!(c, Co::Tpdo1 { node: n, status, .. }
-                if *n == node && state(*status) == State::SwitchOnDisabled)
-        });
-        assert!(
-            off_by_itself,
-            "drive {node}: disable voltage before the drive ended its ramp\n{out}"
-        );
+        let disable = assert_ramp_ended_before_disable(&frames, &cws, node, quick, &out);
         let disarm = frames[disable..]
             .iter()
             .position(|(_, c)| sdo_write(c) == Some((node, 0x1016, 1, 0)))

@@ -11,10 +11,10 @@ use std::time::Duration;
 
 use dslv_types::Trajectory;
 
-use crate::canopen::{CW_DISABLE_VOLTAGE, CW_QUICK_STOP, Co, LEFT, RIGHT, State, state};
+use crate::canopen::{CW_QUICK_STOP, Co, LEFT, RIGHT};
 use crate::drive::{
-    EXIT_SAFETY_STOP, Rig, STOP_LIMIT, assert_enable_sequence, assert_safe_stop,
-    assert_stop_reason, controlwords, end, test_config,
+    EXIT_SAFETY_STOP, Rig, STOP_LIMIT, assert_enable_sequence, assert_ramp_ended_before_disable,
+    assert_safe_stop, assert_stop_reason, controlwords, end, test_config,
 };
 use crate::support::{Proc, Vcan, WorkDir, edit_config, section, start_candump};
 
@@ -105,16 +105,7 @@ fn python_canopen_drives_enable_record_and_stop_cleanly() {
             .find(|(_, c)| *c == CW_QUICK_STOP)
             .map(|(i, _)| *i)
             .unwrap_or_else(|| panic!("drive {node}: no quick stop: {cws:04x?}"));
-        let disable = cws
-            .iter()
-            .find(|(i, c)| *c == CW_DISABLE_VOLTAGE && *i > quick)
-            .map(|(i, _)| *i)
-            .unwrap_or_else(|| panic!("drive {node}: no disable voltage: {cws:04x?}"));
-        let off_by_itself = frames[quick..disable].iter().any(|(_, c)| {
-            matches!(c, Co::Tpdo1 { node: n, status, .. }
-                if *n == node && state(*status) == State::SwitchOnDisabled)
-        });
-        assert!(off_by_itself, "drive {node}: disabled mid-ramp\n{out}");
+        assert_ramp_ended_before_disable(&frames, &cws, node, quick, &out);
         let last_torque = frames
             .iter()
             .rposition(|(_, c)| matches!(c, Co::Rpdo1 { node: n, torque, .. } if *n == node && *torque != 0))
