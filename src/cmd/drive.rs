@@ -118,7 +118,7 @@ pub fn print_report(report: &DriveReport, record: &std::path::Path) {
         _ => println!("drive: {}", report.reason),
     }
     println!(
-        "drive: cycles={} samples={} clamped={} missed-feedback={} pose={}",
+        "drive: cycles={} samples={} clamped={} missed-feedback={} pose={} boundaries={}",
         report.cycles,
         report.samples,
         report.clamped_cycles,
@@ -126,8 +126,15 @@ pub fn print_report(report: &DriveReport, record: &std::path::Path) {
         match report.pose {
             dslv_types::PoseSource::Navigation => "navigation",
             dslv_types::PoseSource::DeadReckoning => "dead-reckoning",
-        }
+        },
+        report.boundaries.name()
     );
+    if let dslv_can::CycleBoundaries::EchoLost { at } = report.boundaries {
+        println!(
+            "drive: SYNC echoes lost at t = {:.3} s; cycle boundaries at the queued SYNC from then on",
+            at.0
+        );
+    }
     for line in &report.stop_log {
         println!("drive: stop: {line}");
     }

@@ -57,6 +57,8 @@ fn loopback_drive_records_the_run_and_a_replayable_traffic_log() {
         r.stdout
     );
     assert!(r.stdout.contains("pose=navigation"));
+    // The loopback bus hands the gateway its own SYNC: cycles end where it was on the bus.
+    assert!(r.stdout.contains("boundaries=sync-echo"), "{}", r.stdout);
     let t = Trajectory::read(&rec).expect("the recording reads back");
     assert_eq!(
         t.meta.source,

@@ -258,7 +258,12 @@ impl Rig {
         let status = drive.wait_exit(limit);
         self.sync_capture();
         let code = status.code().unwrap_or(-1);
-        (code, drive.stdout())
+        let out = drive.stdout();
+        // The run's counts, for `--nocapture` (how a host's load shows).
+        for line in out.lines().filter(|l| l.starts_with("drive: cycles=")) {
+            eprintln!("{}: {line}", self.dir.file("").display());
+        }
+        (code, out)
     }
 }
 
@@ -1280,13 +1285,23 @@ fn samples_hold_one_syncs_feedback_with_late_drives() {
         // One SYNC only: the belts moved, so the check said something.
         moving += usize::from(at == 1);
     }
-    // The master builds a sample only from a cycle in which each TPDO arrived once; what
-    // it cannot see is a TPDO that reached the bus just before its next SYNC but its
-    // receive queue just after (the socket reader's latency, milliseconds under TCG).
-    // That race may mix a rare sample; the fault this test guards against mixed most of
-    // them (170 of 289 in the run).
+    eprintln!(
+        "{} of {} samples mix SYNCs, {moving} while moving",
+        mixed.len(),
+        traj.len()
+    );
+    // The master builds a sample only from a cycle in which each TPDO arrived once, and
+    // the cycle starts at the echo of its SYNC: where the SYNC was on the bus, as in the
+    // capture. (With the boundary where the SYNC was queued instead, a TPDO on the bus
+    // before the next SYNC but read after it, the socket reader's latency of
+    // milliseconds under TCG, mixed 6 of 39 samples in a CI run; the fault this test
+    // first guarded against mixed 170 of 289.)
     assert!(
-        mixed.len() * 10 <= traj.len(),
+        out.contains("boundaries=sync-echo"),
+        "cycle boundaries at the SYNC echo:\n{out}"
+    );
+    assert!(
+        mixed.is_empty(),
         "{} of {} samples are not one SYNC's feedback (left and right from different SYNCs), at t = {mixed:?} s\n{out}",
         mixed.len(),
         traj.len()

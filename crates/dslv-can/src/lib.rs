@@ -47,7 +47,8 @@ pub use device::emulator::{
 pub use device::run::{EmulatorReport, run_emulator};
 pub use error::{CanError, ConfigError, SdoAbortCode, SdoError, TransportError};
 pub use master::gateway::{
-    BeltSpeedProfile, DriveProfile, DriveReport, Gateway, GatewayIo, Phase, StopReason,
+    BeltSpeedProfile, CycleBoundaries, DriveProfile, DriveReport, Gateway, GatewayIo, Phase,
+    StopReason,
 };
 pub use master::run::{DriveOptions, DriveProgress, run_drive};
 pub use protocol::canopen::{

@@ -15,7 +15,7 @@ use crate::device::emulator::{
 };
 use crate::error::{CanError, SdoError};
 use crate::master::gateway::{
-    BeltSpeedProfile, DriveProfile, DriveReport, Gateway, Phase, StopReason,
+    BeltSpeedProfile, CycleBoundaries, DriveProfile, DriveReport, Gateway, Phase, StopReason,
 };
 use crate::protocol::canopen::Message;
 use crate::protocol::cia402::Cia402State;
@@ -127,6 +127,16 @@ struct Rig {
     rewrite: Option<RewriteRule>,
     /// Frames of the emulated vehicle that reach the bus twice (a non-conforming drive).
     twice: Option<DropRule>,
+    /// How long a frame on the bus takes to reach the gateway (a lagging reader task).
+    reader_lag: Duration,
+    /// Frames on the bus the gateway never receives (an overrun receive queue).
+    lose: Option<DropRule>,
+    /// Frames on the bus not yet seen by the gateway, with the time they went on it.
+    inbox: std::collections::VecDeque<(Duration, Frame)>,
+    /// SYNCs the gateway has put on the bus so far, shared with rewrite rules.
+    syncs: std::rc::Rc<std::cell::Cell<i32>>,
+    /// The number of the first SYNC of the run phase (1-based).
+    first_run_sync: Option<i32>,
 }
 
 /// Which of the emulated vehicle's frames are lost, by time and frame.
@@ -180,9 +190,23 @@ impl Rig {
             drop: None,
             rewrite: None,
             twice: None,
+            reader_lag: Duration::ZERO,
+            lose: None,
+            inbox: Default::default(),
+            syncs: Default::default(),
+            first_run_sync: None,
         };
         rig.emu_send(out);
         rig
+    }
+
+    /// The gateway receives its own frames back and takes cycle boundaries from the echo
+    /// of its SYNC (as `run_drive` does on SocketCAN).
+    fn with_sync_echo(mut self) -> Self {
+        assert!(self.gw_bus.receive_own(true).unwrap());
+        self.gw.use_sync_echo();
+        self.gw_bus.set_filters(&self.gw.filters()).unwrap();
+        self
     }
 
     fn emu_send(&mut self, frames: Vec<Frame>) {
@@ -202,9 +226,17 @@ impl Rig {
         let io = self.gw.drain();
         for f in io.frames {
             match self.gw_bus.send(&f) {
-                Ok(()) => self.sent_by_gateway.push(f),
+                Ok(()) => {
+                    if f.id() == 0x080 {
+                        self.syncs.set(self.syncs.get() + 1);
+                    }
+                    self.sent_by_gateway.push(f);
+                }
                 Err(e) => self.gw.on_send_error(self.now, &e),
             }
+        }
+        if self.first_run_sync.is_none() && self.gw.phase() == Phase::Run {
+            self.first_run_sync = Some(self.syncs.get());
         }
         self.samples.extend(io.samples);
         if io.restart_bus {
@@ -237,6 +269,17 @@ impl Rig {
                 self.emu_send(out);
             }
             while let Some(f) = self.gw_bus.try_recv().unwrap() {
+                if self.lose.as_ref().is_some_and(|l| l(now, &f)) {
+                    // What run_drive does when the bus counts dropped frames.
+                    self.gw.frames_lost(now);
+                } else {
+                    self.inbox.push_back((now, f));
+                }
+            }
+            while let Some(&(at, f)) = self.inbox.front()
+                && at + self.reader_lag <= now
+            {
+                self.inbox.pop_front();
                 any = true;
                 if self.gateway_alive {
                     self.gw.handle(now, &f);
@@ -1640,31 +1683,42 @@ fn the_gateway_writes_the_synchronous_window() {
 
 #[test]
 fn a_cycle_with_a_tpdo_twice_is_missed_not_sampled() {
-    let mut rig = Rig::new(&cfg(), &[], Some(1.0));
-    // Drive 2's TPDO1 arrives twice in every cycle of alternate 100 ms.
-    rig.twice = Some(Box::new(|now: Duration, f: &Frame| {
-        f.id() == 0x182 && (now.as_millis() / 100) % 2 == 1
-    }));
-    let report = rig.run_until_done(Duration::from_secs(4));
-    assert!(
-        matches!(report.reason, StopReason::Completed),
-        "{:?}",
-        report.reason
-    );
-    assert_eq!(report.samples + report.missed_feedback, report.cycles);
-    // About half the 200 cycles are missed, the others sampled.
-    assert!(report.missed_feedback >= 80, "{report:?}");
-    assert!(report.samples >= 80, "{report:?}");
+    for echo in [false, true] {
+        let mut rig = Rig::new(&cfg(), &[], Some(1.0));
+        if echo {
+            rig = rig.with_sync_echo();
+        }
+        // Drive 2's TPDO1 arrives twice in every cycle of alternate 100 ms.
+        rig.twice = Some(Box::new(|now: Duration, f: &Frame| {
+            f.id() == 0x182 && (now.as_millis() / 100) % 2 == 1
+        }));
+        let report = rig.run_until_done(Duration::from_secs(4));
+        assert!(
+            matches!(report.reason, StopReason::Completed),
+            "echo {echo}: {:?}",
+            report.reason
+        );
+        assert_eq!(report.samples + report.missed_feedback, report.cycles);
+        // About half the 200 cycles are missed, the others sampled.
+        assert!(report.missed_feedback >= 80, "echo {echo}: {report:?}");
+        assert!(report.samples >= 80, "echo {echo}: {report:?}");
+    }
 }
 
 #[test]
 fn samples_come_from_one_sync_at_any_tpdo_delay() {
     // Within the 3.75 ms window every cycle gives a sample; past it the drives send
     // nothing (never a TPDO after the next SYNC), and the run never starts.
-    for delay_us in [0u32, 1_000, 3_000, 3_750] {
+    for (delay_us, echo) in [0u32, 1_000, 3_000, 3_750]
+        .into_iter()
+        .flat_map(|d| [(d, false), (d, true)])
+    {
         let mut c = cfg();
         c.emulator.tpdo_delay_us = delay_us;
         let mut rig = Rig::new(&c, &[], Some(1.0));
+        if echo {
+            rig = rig.with_sync_echo();
+        }
         let report = rig.run_until_done(Duration::from_secs(4));
         assert!(
             matches!(report.reason, StopReason::Completed),
@@ -1673,7 +1727,7 @@ fn samples_come_from_one_sync_at_any_tpdo_delay() {
         );
         assert!(
             report.missed_feedback <= 1,
-            "{delay_us} us: {} of {} cycles missed",
+            "{delay_us} us, echo {echo}: {} of {} cycles missed",
             report.missed_feedback,
             report.cycles
         );
@@ -1903,4 +1957,130 @@ fn a_failing_closed_loop_profile_stops_the_drives_safely() {
     assert_eq!(report.reason.kind(), "controller", "{report:?}");
     assert_eq!(report.reason.to_string(), "controller: solver diverged");
     rig.assert_safe_state(&report);
+}
+
+/// Each drive's TPDO2 velocity replaced by the number of the SYNC it answers; the belt
+/// speed a sample then holds names that SYNC (drive units are rpm, no inversion).
+fn tag_velocity_with_sync(rig: &mut Rig) {
+    let syncs = rig.syncs.clone();
+    rig.rewrite = Some(Box::new(move |f: &Frame| {
+        if matches!(f.id(), 0x281 | 0x282) {
+            let m = crate::protocol::canopen::DriveMotion::decode(f).unwrap();
+            crate::protocol::canopen::DriveMotion {
+                velocity: syncs.get(),
+                ..m
+            }
+            .encode(crate::NodeId::new(f.id() & 0x7F).unwrap())
+        } else {
+            *f
+        }
+    }));
+}
+
+/// The SYNC number a belt speed tagged by [`tag_velocity_with_sync`] stands for.
+fn sync_of(c: &GatewayConfig, belt_mps: f64) -> i32 {
+    let rpm = belt_mps / c.drive.sprocket_radius_m * c.drive.gear_ratio * 60.0 / TAU;
+    rpm.round() as i32
+}
+
+/// The samples (t, SYNC wanted, left's SYNC) whose belt speeds, tagged by
+/// [`tag_velocity_with_sync`], do not both name the SYNC of the sample's cycle.
+fn samples_not_from_their_own_sync(rig: &Rig, c: &GatewayConfig) -> Vec<(f64, i32, i32)> {
+    let first = rig.first_run_sync.expect("a run phase");
+    let period = c.cycle().as_secs_f64();
+    rig.samples
+        .iter()
+        .filter_map(|s| {
+            let tracks = s.tracks.expect("tracks");
+            let want = first + (s.t.0 / period).round() as i32;
+            let got = [tracks.left, tracks.right].map(|t| sync_of(c, t.belt_speed.0));
+            (got != [want; 2]).then_some((s.t.0, want, got[0]))
+        })
+        .collect()
+}
+
+#[test]
+fn with_sync_echo_a_lagging_reader_still_samples_each_cycle_from_its_own_sync() {
+    // Every frame reaches the gateway 1.5 cycles after it went on the bus: the answers
+    // to SYNC k arrive after SYNC k+1 was queued. Without echoes the gateway counts them
+    // for cycle k+1 (each sample one cycle late); with echoes, where they were on the bus.
+    let mut c = cfg();
+    c.nodes.navigation = None;
+    let lag = c.cycle() * 3 / 2;
+    for echo in [false, true] {
+        let mut rig = Rig::new(&c, &[], Some(0.5));
+        if echo {
+            rig = rig.with_sync_echo();
+        }
+        rig.reader_lag = lag;
+        tag_velocity_with_sync(&mut rig);
+        let report = rig.run_until_done(Duration::from_secs(6));
+        assert!(
+            matches!(report.reason, StopReason::Completed),
+            "echo {echo}: {:?}",
+            report.reason
+        );
+        assert_eq!(report.samples + report.missed_feedback, report.cycles);
+        let late = samples_not_from_their_own_sync(&rig, &c);
+        if echo {
+            assert!(late.is_empty(), "samples not from their own SYNC: {late:?}");
+            assert!(report.missed_feedback <= 2, "{report:?}");
+            assert_eq!(report.boundaries, CycleBoundaries::SyncEcho);
+        } else {
+            assert!(
+                late.len() * 10 >= rig.samples.len() * 9,
+                "without echoes the lag should show: {} of {}",
+                late.len(),
+                rig.samples.len()
+            );
+        }
+    }
+}
+
+#[test]
+fn after_lost_frames_cycle_boundaries_are_at_the_queued_sync() {
+    let mut c = cfg();
+    c.nodes.navigation = None;
+    let mut rig = Rig::new(&c, &[], Some(0.5)).with_sync_echo();
+    tag_velocity_with_sync(&mut rig);
+    rig.run_until_phase(Phase::Run, Duration::from_secs(5));
+    // The gateway's receive queue overran: 0.3 s into the run a SYNC echo is lost.
+    let lost_from = rig.now + Duration::from_millis(300);
+    let cycle = c.cycle();
+    rig.lose = Some(Box::new(move |now, f| {
+        f.id() == 0x080 && now >= lost_from && now < lost_from + cycle
+    }));
+    let report = rig.run_until_done(Duration::from_secs(6));
+    assert!(matches!(report.reason, StopReason::Completed), "{report:?}");
+    assert_eq!(report.samples + report.missed_feedback, report.cycles);
+    assert!(report.missed_feedback <= 2, "{report:?}");
+    match report.boundaries {
+        CycleBoundaries::EchoLost { at } => assert!((at.0 - 0.3).abs() < 0.01, "{at:?}"),
+        b => panic!("boundaries {b:?}"),
+    }
+    let late = samples_not_from_their_own_sync(&rig, &c);
+    assert!(late.is_empty(), "samples not from their own SYNC: {late:?}");
+}
+
+#[test]
+fn a_bus_that_never_echoes_the_sync_falls_back_to_the_queued_sync() {
+    let mut c = cfg();
+    c.nodes.navigation = None;
+    let mut rig = Rig::new(&c, &[], Some(0.5));
+    // The gateway is told to expect echoes, but the bus does not give them.
+    rig.gw.use_sync_echo();
+    rig.gw_bus.set_filters(&rig.gw.filters()).unwrap();
+    tag_velocity_with_sync(&mut rig);
+    let report = rig.run_until_done(Duration::from_secs(6));
+    assert!(matches!(report.reason, StopReason::Completed), "{report:?}");
+    assert_eq!(report.samples + report.missed_feedback, report.cycles);
+    assert!(report.missed_feedback <= 5, "{report:?}");
+    assert!(!rig.gw.echoes_sync());
+    assert!(
+        matches!(report.boundaries, CycleBoundaries::EchoLost { .. }),
+        "{:?}",
+        report.boundaries
+    );
+    let late = samples_not_from_their_own_sync(&rig, &c);
+    assert!(late.is_empty(), "samples not from their own SYNC: {late:?}");
 }

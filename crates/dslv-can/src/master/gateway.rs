@@ -335,10 +335,40 @@ pub struct DriveReport {
     pub device_names: Vec<String>,
     /// Rated torques read from the drives (0x6076) \[mN·m\], left then right.
     pub rated_torque_mnm: [u32; 2],
+    /// Where the feedback of one cycle ended and the next began.
+    pub boundaries: CycleBoundaries,
     /// Where `run_drive` left the recording: the `--record` target when the run completed,
     /// its `NAME.partial.msgpack` otherwise (the target keeps what it held before). `None`
     /// from a bare [`Gateway`], which records nothing.
     pub recorded_to: Option<std::path::PathBuf>,
+}
+
+/// Where the gateway put the boundary between one cycle's feedback and the next's.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum CycleBoundaries {
+    /// Where it queued its SYNC: a TPDO the gateway receives after that counts for the
+    /// new cycle, even one that was on the bus before the SYNC (reader latency).
+    Queued,
+    /// At the echo of its SYNC from the bus ([`Gateway::use_sync_echo`]): where the SYNC
+    /// was on the bus among the drives' frames.
+    SyncEcho,
+    /// At the echo until, `at` seconds into the run, echoes were lost (received frames
+    /// dropped, or none for several cycles); where queued from then on.
+    EchoLost {
+        /// Seconds since the drives were enabled.
+        at: Seconds,
+    },
+}
+
+impl CycleBoundaries {
+    /// A short name for reports: `queued`, `sync-echo` or `sync-echo-lost`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Queued => "queued",
+            Self::SyncEcho => "sync-echo",
+            Self::EchoLost { .. } => "sync-echo-lost",
+        }
+    }
 }
 
 /// The gateway's phase, for diagnostics.
@@ -538,6 +568,15 @@ struct RunCounts {
     missed: u64,
 }
 
+/// SYNCs the gateway queued and the echoes of them it has received, and the run cycles
+/// whose SYNC is queued but not yet echoed (sequence number, time, command), oldest first.
+#[derive(Debug, Default)]
+struct SyncEcho {
+    queued: u64,
+    echoed: u64,
+    waiting: std::collections::VecDeque<(u64, Seconds, TrackCommand)>,
+}
+
 /// The stop in progress: why, which step, since when.
 struct StopState {
     reason: Option<StopReason>,
@@ -565,6 +604,10 @@ pub struct Gateway {
     /// also the forces recorded; in velocity mode the forces come from the torque actual of
     /// that SYNC's feedback).
     pending_sample: Option<(Seconds, TrackCommand)>,
+    /// Cycle boundaries at the echo of the gateway's own SYNC, when the bus hands them
+    /// back ([`Gateway::use_sync_echo`]).
+    echo: Option<SyncEcho>,
+    boundaries: CycleBoundaries,
     estimate: VehicleState,
     last_estimate_t: Option<Seconds>,
     halt: StopState,
@@ -637,6 +680,8 @@ impl Gateway {
             run_start: Duration::ZERO,
             counts: RunCounts::default(),
             pending_sample: None,
+            echo: None,
+            boundaries: CycleBoundaries::Queued,
             estimate: VehicleState::default(),
             last_estimate_t: None,
             halt: StopState {
@@ -658,6 +703,34 @@ impl Gateway {
         Ok(g)
     }
 
+    /// Tell the gateway that the bus hands it back its own frames, in bus order among the
+    /// others' (SocketCAN's `CAN_RAW_RECV_OWN_MSGS`; see [`CanBus::receive_own`]). A
+    /// cycle's feedback window then opens when the echo of its SYNC arrives instead of
+    /// when the SYNC is queued: a TPDO that reached the bus before the next SYNC but the
+    /// gateway only after it (reader or writer latency) still counts for its own cycle.
+    /// Call before the first [`Gateway::poll`]; [`Gateway::filters`] then includes SYNC.
+    ///
+    /// [`CanBus::receive_own`]: crate::transport::bus::CanBus::receive_own
+    pub fn use_sync_echo(&mut self) {
+        self.echo.get_or_insert_with(SyncEcho::default);
+        self.boundaries = CycleBoundaries::SyncEcho;
+    }
+
+    /// Tell the gateway that the bus dropped received frames (a receive queue overran):
+    /// an echo may be among them, so which SYNC the next echo is cannot be known. The
+    /// cycles waiting for an echo are missed, and boundaries are where the SYNC is queued
+    /// from then on ([`CycleBoundaries::EchoLost`]).
+    pub fn frames_lost(&mut self, now: Duration) {
+        if self.echo.is_some() {
+            self.give_up_echo(now, "received frames were dropped");
+        }
+    }
+
+    /// True while cycle boundaries are at the SYNC echo ([`Gateway::use_sync_echo`]).
+    pub fn echoes_sync(&self) -> bool {
+        self.echo.is_some()
+    }
+
     /// The receive filters the gateway needs (for kernel filtering on SocketCAN).
     pub fn filters(&self) -> Vec<crate::transport::bus::Filter> {
         use crate::transport::bus::Filter;
@@ -670,6 +743,12 @@ impl Gateway {
             nodes.push(u32::from(n.get()));
         }
         let mut f = Vec::new();
+        if self.echo.is_some() {
+            f.push(Filter {
+                id: crate::protocol::canopen::COB_SYNC,
+                mask: 0x7FF,
+            });
+        }
         for n in nodes {
             for base in [0x080, 0x180, 0x280, 0x380, 0x580, 0x700] {
                 f.push(Filter {
@@ -752,7 +831,7 @@ impl Gateway {
         } else {
             tracing::warn!("stopping: {reason}");
         }
-        self.emit_pending_sample();
+        self.end_cycles();
         let enabled = matches!(self.phase, Phase::Enable | Phase::Run);
         self.halt.reason = Some(reason);
         self.phase = Phase::Stopping;
@@ -847,6 +926,7 @@ impl Gateway {
                 }
             }
             Message::Tpdo { n, node, frame } => self.on_tpdo(now, n, node, &frame),
+            Message::Sync { .. } => self.on_sync_echo(),
             _ => {}
         }
     }

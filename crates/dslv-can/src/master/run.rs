@@ -99,11 +99,19 @@ fn receive_queued<B: CanBus>(
     now: Duration,
 ) {
     while let Ok(Some(f)) = bus.try_recv() {
-        if let Some(l) = log.as_mut() {
-            let _ = l.write(&f);
-        }
-        gw.handle(now, &f);
+        receive(gw, log, now, &f);
     }
+}
+
+/// One received frame to the traffic log and the gateway. The echo of the gateway's own
+/// SYNC is not logged again (it was, when sent).
+fn receive(gw: &mut Gateway, log: &mut Option<TrafficLog>, now: Duration, f: &Frame) {
+    if let Some(l) = log.as_mut()
+        && !(gw.echoes_sync() && f.id() == crate::protocol::canopen::COB_SYNC)
+    {
+        let _ = l.write(f);
+    }
+    gw.handle(now, f);
 }
 
 fn send_all<B: CanBus>(
@@ -173,6 +181,11 @@ pub async fn run_drive<B: CanBus>(
         Some(p) => Some(TrafficLog::create(p, bus.name())?),
         None => None,
     };
+    // Cycle boundaries where the SYNCs really were on the bus, when the bus can say.
+    let echo = bus.receive_own(true)?;
+    if echo {
+        gw.use_sync_echo();
+    }
     bus.set_filters(&gw.filters())?;
     let start = Instant::now();
     let mut notes = Vec::new();
@@ -180,6 +193,7 @@ pub async fn run_drive<B: CanBus>(
     let mut bus_alive = true;
     let mut record_ok = true;
     let mut last_progress = Duration::ZERO;
+    let mut dropped_before = bus.stats().dropped;
     tokio::pin!(shutdown);
     loop {
         let now = start.elapsed();
@@ -211,6 +225,11 @@ pub async fn run_drive<B: CanBus>(
         {
             gw.stop(now, StopReason::Error(e.to_string()));
         }
+        let dropped = bus.stats().dropped;
+        if dropped > dropped_before {
+            dropped_before = dropped;
+            gw.frames_lost(now);
+        }
         if gw.is_done() {
             break;
         }
@@ -233,10 +252,7 @@ pub async fn run_drive<B: CanBus>(
                 let now = start.elapsed();
                 match r {
                     Ok(f) => {
-                        if let Some(l) = log.as_mut() {
-                            let _ = l.write(&f);
-                        }
-                        gw.handle(now, &f);
+                        receive(&mut gw, &mut log, now, &f);
                         // Drain whatever else is queued before the next poll.
                         receive_queued(&mut bus, &mut gw, &mut log, now);
                     }

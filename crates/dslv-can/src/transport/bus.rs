@@ -45,8 +45,8 @@ pub struct BusStats {
 /// A CAN bus endpoint: send frames, receive the frames of the other nodes.
 ///
 /// Semantics shared by every implementation: a frame sent is seen by every *other*
-/// endpoint whose filters accept it (not by the sender itself, like a SocketCAN socket
-/// without `CAN_RAW_RECV_OWN_MSGS`); error frames (bus-off, restarted) reach every
+/// endpoint whose filters accept it (and by the sender itself only after
+/// [`CanBus::receive_own`], like SocketCAN's `CAN_RAW_RECV_OWN_MSGS`); error frames (bus-off, restarted) reach every
 /// endpoint; the receive queue is bounded and overruns are counted, not fatal; while the
 /// controller is bus-off, `send` fails with [`TransportError::BusOff`].
 pub trait CanBus: Send {
@@ -60,6 +60,13 @@ pub trait CanBus: Send {
     fn recv(&mut self) -> impl Future<Output = Result<Frame, CanError>> + Send;
     /// Replace the receive filters (kernel filters on SocketCAN).
     fn set_filters(&mut self, filters: &[Filter]) -> Result<(), CanError>;
+    /// Ask to receive this endpoint's own frames too (those the filters accept), each
+    /// where it went onto the bus among the others' frames. Returns whether the bus does
+    /// so; one that cannot returns `Ok(false)` (the default).
+    fn receive_own(&mut self, on: bool) -> Result<bool, CanError> {
+        let _ = on;
+        Ok(false)
+    }
     /// Restart the controller after bus-off.
     fn restart(&mut self) -> Result<(), CanError>;
     /// Counters so far.
@@ -77,6 +84,7 @@ pub(crate) const LOOPBACK_QUEUE: usize = 4096;
 
 struct Endpoint {
     id: usize,
+    own: bool,
     queue: VecDeque<Frame>,
     capacity: usize,
     filters: Vec<Filter>,
@@ -94,7 +102,7 @@ struct Hub {
 impl Hub {
     fn deliver(&mut self, from: Option<usize>, frame: &Frame) {
         for ep in &mut self.endpoints {
-            if Some(ep.id) == from {
+            if Some(ep.id) == from && !ep.own {
                 continue;
             }
             let pass =
@@ -144,6 +152,7 @@ impl LoopbackHub {
         let notify = Arc::new(Notify::new());
         hub.endpoints.push(Endpoint {
             id,
+            own: false,
             queue: VecDeque::new(),
             capacity: capacity.max(1),
             filters: vec![Filter::ALL],
@@ -262,6 +271,12 @@ impl CanBus for LoopbackBus {
 
     fn set_filters(&mut self, filters: &[Filter]) -> Result<(), CanError> {
         self.with_endpoint(|ep| ep.filters = filters.to_vec())
+            .ok_or(CanError::Transport(TransportError::Closed))
+    }
+
+    fn receive_own(&mut self, on: bool) -> Result<bool, CanError> {
+        self.with_endpoint(|ep| ep.own = on)
+            .map(|()| true)
             .ok_or(CanError::Transport(TransportError::Closed))
     }
 

@@ -312,6 +312,18 @@ impl CanBus for SocketCanBus {
         })
     }
 
+    fn receive_own(&mut self, on: bool) -> Result<bool, CanError> {
+        // The CAN core loops every sent frame back to the interface's sockets in bus
+        // order (drivers with IFF_ECHO at transmit completion); this lets ours see it.
+        self.socket.set_recv_own_msgs(on).map_err(|source| {
+            CanError::Transport(TransportError::Io {
+                iface: self.iface.clone(),
+                source,
+            })
+        })?;
+        Ok(true)
+    }
+
     fn restart(&mut self) -> Result<(), CanError> {
         let nl = socketcan::CanInterface::open(&self.iface).map_err(|e| {
             CanError::Transport(TransportError::Io {

@@ -3,6 +3,10 @@
 
 use super::*;
 
+/// Run cycles whose SYNC may be queued but not yet echoed before an echo counts as lost
+/// (a reader lagging this many cycles is waited for).
+const MAX_UNECHOED: usize = 4;
+
 impl Gateway {
     pub(super) fn on_tpdo(&mut self, now: Duration, n: u8, node: NodeId, frame: &Frame) {
         if Some(node) == self.nav.node {
@@ -67,6 +71,47 @@ impl Gateway {
             self.out.push(d.command.encode(d.node, self.mode));
         }
         self.out.push(Message::Sync { counter: None }.encode());
+        if let Some(e) = self.echo.as_mut() {
+            e.queued += 1;
+        }
+    }
+
+    /// A SYNC received: with echoes on, the gateway's own (it is the only SYNC producer).
+    /// The echo of a run cycle's SYNC closes the cycle before it and opens its own.
+    pub(super) fn on_sync_echo(&mut self) {
+        let Some(e) = self.echo.as_mut() else {
+            return;
+        };
+        if e.echoed >= e.queued {
+            // Not one of ours (or one already given up on): no boundary.
+            return;
+        }
+        e.echoed += 1;
+        let echoed = e.echoed;
+        while let Some(&(seq, t, sent)) = self.echo.as_ref().and_then(|e| e.waiting.front())
+            && seq <= echoed
+        {
+            if let Some(e) = self.echo.as_mut() {
+                e.waiting.pop_front();
+            }
+            self.emit_pending_sample();
+            self.open_window(t, sent);
+        }
+    }
+
+    /// Start counting the feedback of the cycle at `t` that sent `sent`.
+    fn open_window(&mut self, t: Seconds, sent: TrackCommand) {
+        for d in &mut self.drives {
+            d.tpdo_count = [0; 2];
+        }
+        self.nav.count = [0; 3];
+        self.pending_sample = Some((t, sent));
+    }
+
+    /// True when the open window already holds exactly one TPDO of each kind.
+    fn window_complete(&self) -> bool {
+        self.drives.iter().all(|d| d.tpdo_count == [1, 1])
+            && (self.nav.node.is_none() || self.nav.count == [1; 3])
     }
 
     pub(super) fn enable_cycle(&mut self, now: Duration) {
@@ -130,7 +175,7 @@ impl Gateway {
 
     pub(super) fn run_cycle(&mut self, now: Duration) {
         let t = Seconds((now - self.run_start).as_secs_f64());
-        self.emit_pending_sample();
+        self.close_cycle(now);
         if self.profile.is_finished() || self.duration.is_some_and(|d| t.0 >= d.0 - 1e-9) {
             self.stop(now, StopReason::Completed);
             return;
@@ -159,15 +204,65 @@ impl Gateway {
                 controlword: crate::protocol::cia402::CW_ENABLE_OPERATION,
                 target,
             };
-            self.drives[i].tpdo_count = [0; 2];
         }
-        self.nav.count = [0; 3];
         if clamped {
             self.counts.clamped += 1;
         }
         self.counts.cycles += 1;
-        self.pending_sample = Some((t, sent));
         self.send_commands();
+        match self.echo.as_mut() {
+            // The window opens when this SYNC comes back.
+            Some(e) => e.waiting.push_back((e.queued, t, sent)),
+            None => self.open_window(t, sent),
+        }
+    }
+
+    /// The next SYNC is about to be queued: end the open cycle's feedback window, or with
+    /// echoes, end it now only if it is already complete (what arrives before the next
+    /// SYNC's echo can then only be a duplicate), else at that echo, so a TPDO still on its
+    /// way through the reader counts where it was on the bus.
+    fn close_cycle(&mut self, now: Duration) {
+        let Some(e) = self.echo.as_ref() else {
+            self.emit_pending_sample();
+            return;
+        };
+        if e.waiting.len() >= MAX_UNECHOED {
+            let why = if e.echoed == 0 {
+                "the bus has not handed back one SYNC"
+            } else {
+                "SYNCs did not come back for several cycles"
+            };
+            self.give_up_echo(now, why);
+            return;
+        }
+        if self.window_complete() {
+            self.emit_pending_sample();
+        }
+    }
+
+    /// Echoes can no longer be matched to SYNCs: the open window and the cycles waiting
+    /// for their echo are missed; boundaries are at the queued SYNC from the next cycle.
+    pub(super) fn give_up_echo(&mut self, now: Duration, why: &str) {
+        let Some(e) = self.echo.take() else {
+            return;
+        };
+        let at = Seconds(now.saturating_sub(self.run_start).as_secs_f64());
+        tracing::warn!(
+            "cycle boundaries at the queued SYNC from t = {:.3} s: {why}",
+            at.0
+        );
+        self.counts.missed += e.waiting.len() as u64 + u64::from(self.pending_sample.is_some());
+        self.pending_sample = None;
+        self.boundaries = CycleBoundaries::EchoLost { at };
+    }
+
+    /// At a stop: the open window's sample; cycles whose SYNC never came back are missed.
+    pub(super) fn end_cycles(&mut self) {
+        self.emit_pending_sample();
+        if let Some(e) = self.echo.as_mut() {
+            self.counts.missed += e.waiting.len() as u64;
+            e.waiting.clear();
+        }
     }
 
     /// Target torques [‰] for the profile's forces, whether any was clamped, and the
@@ -264,9 +359,7 @@ impl Gateway {
         // Exactly one TPDO of each kind between this SYNC and the next: a missing one
         // leaves old values, a second one (a late TPDO of the SYNC before, then this
         // SYNC's) would mix two instants in one sample.
-        let fresh = self.drives.iter().all(|d| d.tpdo_count == [1, 1])
-            && (self.nav.node.is_none() || self.nav.count == [1; 3]);
-        if !fresh {
+        if !self.window_complete() {
             self.counts.missed += 1;
             return;
         }

@@ -500,6 +500,7 @@ impl Gateway {
             missed_feedback: self.counts.missed,
             pose: self.pose_source(),
             stop_log,
+            boundaries: self.boundaries,
             device_names: self.drives.iter().map(|d| d.name.clone()).collect(),
             rated_torque_mnm: [self.drives[0].rated_mnm, self.drives[1].rated_mnm],
             recorded_to: None,
