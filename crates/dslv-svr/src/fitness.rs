@@ -130,26 +130,151 @@ pub struct SearchBox {
     /// Upper bound of ε as a fraction of the model's scaled target range. A tube wider
     /// than the targets' spread gives a constant model (with targets in \[0, 1\], any
     /// ε ≥ 0.5 does), so uniform draws in the seed's box mostly waste their fits.
-    /// Omitted = no cap.
-    #[serde(default)]
+    /// `None` (in TOML `"none"`) = no cap; absent from a `[search]` table = the default.
+    #[serde(with = "limit::epsilon_cap")]
     pub epsilon_cap: Option<f64>,
-    /// The most pairs a fit inside the search may use (≥ 10; absent: all). With more
+    /// The most pairs a fit inside the search may use (≥ 10; `None`, in TOML `"all"`:
+    /// every pair; absent from a `[search]` table: the default, 1,400). With more
     /// training pairs than this, every fold of the fitness keeps every k-th pair of its
     /// fit and validation parts (k the smallest stride that brings the largest fit part
     /// under the limit), and the final models are fitted on every training pair with C
     /// divided by k, so that C weighs each pair's loss against the margin as it did in
     /// the search. An SMO solve grows about with the square of the pairs, so a 600 s run
     /// at 0.1 s (4,200 training pairs) searches 9× faster at 1,400.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[serde(with = "limit::pairs")]
     pub max_pairs: Option<usize>,
-    /// The most pairs the final fit of each state model may use (≥ 10; absent: all).
+    /// The most pairs the final fit of each state model may use (≥ 10; absent or
+    /// `"all"`: every pair).
     /// With more training pairs, the final fit keeps every k_f-th pair (k_f the smallest
     /// stride that brings them under the limit) with C · k_f / k (k the search's stride),
     /// so C weighs each pair's loss as in the search. Fewer pairs give fewer support
     /// vectors and a proportionally cheaper prediction (the tracking controller predicts
     /// and differentiates the model hundreds of times per control period).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[serde(with = "limit::pairs", skip_serializing_if = "Option::is_none")]
     pub final_max_pairs: Option<usize>,
+}
+
+/// A limit that is a number or a word for "no limit" (`max_pairs = "all"`,
+/// `epsilon_cap = "none"`). A field-level `#[serde(default)]` would make an absent key
+/// mean "no limit" even where the struct's default has one; these keep absent = the
+/// struct's default, and write "no limit" as the word so a stored configuration reads
+/// back the same.
+mod limit {
+    use std::fmt;
+
+    use serde::de::{self, Visitor};
+    use serde::{Deserializer, Serializer};
+
+    struct Limit<T> {
+        word: &'static str,
+        expecting: &'static str,
+        _t: std::marker::PhantomData<T>,
+    }
+
+    impl<'de> Visitor<'de> for Limit<usize> {
+        type Value = Option<usize>;
+        fn expecting(&self, f: &mut fmt::Formatter) -> fmt::Result {
+            f.write_str(self.expecting)
+        }
+        fn visit_u64<E: de::Error>(self, v: u64) -> Result<Self::Value, E> {
+            usize::try_from(v)
+                .map(Some)
+                .map_err(|_| E::custom(format!("{v} pairs is too many")))
+        }
+        fn visit_i64<E: de::Error>(self, v: i64) -> Result<Self::Value, E> {
+            u64::try_from(v)
+                .map_err(|_| E::invalid_value(de::Unexpected::Signed(v), &self))
+                .and_then(|v| self.visit_u64(v))
+        }
+        fn visit_str<E: de::Error>(self, v: &str) -> Result<Self::Value, E> {
+            if v == self.word {
+                Ok(None)
+            } else {
+                Err(E::invalid_value(de::Unexpected::Str(v), &self))
+            }
+        }
+        fn visit_unit<E: de::Error>(self) -> Result<Self::Value, E> {
+            Ok(None)
+        }
+        fn visit_none<E: de::Error>(self) -> Result<Self::Value, E> {
+            Ok(None)
+        }
+        fn visit_some<D: Deserializer<'de>>(self, d: D) -> Result<Self::Value, D::Error> {
+            d.deserialize_any(self)
+        }
+    }
+
+    impl<'de> Visitor<'de> for Limit<f64> {
+        type Value = Option<f64>;
+        fn expecting(&self, f: &mut fmt::Formatter) -> fmt::Result {
+            f.write_str(self.expecting)
+        }
+        fn visit_f64<E: de::Error>(self, v: f64) -> Result<Self::Value, E> {
+            Ok(Some(v))
+        }
+        fn visit_u64<E: de::Error>(self, v: u64) -> Result<Self::Value, E> {
+            Ok(Some(v as f64))
+        }
+        fn visit_i64<E: de::Error>(self, v: i64) -> Result<Self::Value, E> {
+            Ok(Some(v as f64))
+        }
+        fn visit_str<E: de::Error>(self, v: &str) -> Result<Self::Value, E> {
+            if v == self.word {
+                Ok(None)
+            } else {
+                Err(E::invalid_value(de::Unexpected::Str(v), &self))
+            }
+        }
+        fn visit_unit<E: de::Error>(self) -> Result<Self::Value, E> {
+            Ok(None)
+        }
+        fn visit_none<E: de::Error>(self) -> Result<Self::Value, E> {
+            Ok(None)
+        }
+        fn visit_some<D: Deserializer<'de>>(self, d: D) -> Result<Self::Value, D::Error> {
+            d.deserialize_any(self)
+        }
+    }
+
+    /// `max_pairs`, `final_max_pairs`: a count, or `"all"`.
+    pub mod pairs {
+        use super::*;
+
+        pub fn serialize<S: Serializer>(v: &Option<usize>, s: S) -> Result<S::Ok, S::Error> {
+            match v {
+                Some(n) => s.serialize_u64(*n as u64),
+                None => s.serialize_str("all"),
+            }
+        }
+
+        pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<Option<usize>, D::Error> {
+            d.deserialize_any(Limit::<usize> {
+                word: "all",
+                expecting: "a number of pairs or \"all\"",
+                _t: std::marker::PhantomData,
+            })
+        }
+    }
+
+    /// `epsilon_cap`: a fraction, or `"none"`.
+    pub mod epsilon_cap {
+        use super::*;
+
+        pub fn serialize<S: Serializer>(v: &Option<f64>, s: S) -> Result<S::Ok, S::Error> {
+            match v {
+                Some(f) => s.serialize_f64(*f),
+                None => s.serialize_str("none"),
+            }
+        }
+
+        pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<Option<f64>, D::Error> {
+            d.deserialize_any(Limit::<f64> {
+                word: "none",
+                expecting: "a fraction of the target range or \"none\"",
+                _t: std::marker::PhantomData,
+            })
+        }
+    }
 }
 
 impl Default for SearchBox {

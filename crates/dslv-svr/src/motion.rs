@@ -1389,6 +1389,64 @@ pub(crate) mod tests {
         }
     }
 
+    /// A `[search]` table that sets some keys keeps the defaults of the others; "no
+    /// limit" is said with a word and written back the same way.
+    #[test]
+    fn a_partial_search_table_keeps_the_default_limits() {
+        let c = TrainConfig::from_toml("[search]\nfinal_max_pairs = 1400\n").unwrap();
+        assert_eq!(c.search.max_pairs, Some(crate::fitness::DEFAULT_MAX_PAIRS));
+        assert_eq!(c.search.epsilon_cap, Some(0.1));
+        assert_eq!(c.search.final_max_pairs, Some(1400));
+        let c = TrainConfig::from_toml("[search]\nmethod = \"bayes\"\n").unwrap();
+        assert_eq!(c.search.max_pairs, SearchBox::default().max_pairs);
+        let c = TrainConfig::from_toml(
+            "[search]\nmax_pairs = \"all\"\nepsilon_cap = \"none\"\nfinal_max_pairs = \"all\"\n",
+        )
+        .unwrap();
+        assert_eq!(
+            (
+                c.search.max_pairs,
+                c.search.epsilon_cap,
+                c.search.final_max_pairs
+            ),
+            (None, None, None)
+        );
+        let text = c.to_toml();
+        assert!(text.contains("max_pairs = \"all\""), "{text}");
+        assert!(text.contains("epsilon_cap = \"none\""), "{text}");
+        assert_eq!(TrainConfig::from_toml(&text).unwrap(), c);
+        // An integer cap reads as a fraction.
+        let c = TrainConfig::from_toml("[search]\nepsilon_cap = 1\n").unwrap();
+        assert_eq!(c.search.epsilon_cap, Some(1.0));
+        for bad in [
+            "[search]\nmax_pairs = \"every\"\n",
+            "[search]\nmax_pairs = -5\n",
+            "[search]\nmax_pairs = 2.5\n",
+            "[search]\nepsilon_cap = \"all\"\n",
+        ] {
+            match TrainConfig::from_toml(bad) {
+                Err(SvrError::ConfigParse { reason }) => {
+                    assert!(
+                        reason.contains("\"all\"") || reason.contains("\"none\""),
+                        "{bad}: {reason}"
+                    )
+                }
+                r => panic!("{bad}: {r:?}"),
+            }
+        }
+    }
+
+    /// The model file stores the training configuration: "all pairs, no cap" (the
+    /// paper's) reads back as such, not as the defaults.
+    #[test]
+    fn a_stored_config_without_limits_reads_back_without_limits() {
+        let c = TrainConfig::paper();
+        assert_eq!((c.search.max_pairs, c.search.epsilon_cap), (None, None));
+        let bytes = rmp_serde::to_vec_named(&c).unwrap();
+        let back: TrainConfig = rmp_serde::from_slice(&bytes).unwrap();
+        assert_eq!(back, c);
+    }
+
     #[test]
     fn unknown_keys_and_bad_values_are_errors() {
         assert!(matches!(
@@ -1452,7 +1510,13 @@ pub(crate) mod tests {
             TrainConfig::default()
         );
         let bayes = TrainConfig::load(&dir.join("bayes.toml")).unwrap();
-        assert_eq!(bayes.search.method, SearchMethod::Bayes);
+        assert_eq!(
+            bayes.search,
+            SearchBox {
+                method: SearchMethod::Bayes,
+                ..SearchBox::default()
+            }
+        );
         assert_eq!(bayes.bayes, BayesConfig::default());
         let free_run = TrainConfig::load(&dir.join("free-run.toml")).unwrap();
         assert_eq!(
@@ -1462,9 +1526,12 @@ pub(crate) mod tests {
                 ..TrainConfig::default()
             }
         );
-        for name in ["paper.toml", "quick.toml"] {
-            TrainConfig::load(&dir.join(name)).unwrap();
-        }
+        // The seed's box, every pair, no ε cap: written out, since absent keys of a
+        // [search] table mean the defaults.
+        let paper = TrainConfig::load(&dir.join("paper.toml")).unwrap();
+        assert_eq!(paper.search, SearchBox::paper());
+        let quick = TrainConfig::load(&dir.join("quick.toml")).unwrap();
+        assert_eq!(quick.search, SearchBox::default());
     }
 
     #[test]
