@@ -320,6 +320,24 @@ pub struct SvrModel {
 /// Support vectors per block of [`Lanes`].
 const LANES: usize = 8;
 
+/// coef_l · exp(−γ‖x − s_l‖²) for the [`LANES`] support vectors of one block (`block[j]`
+/// holds feature j of each).
+#[inline(always)]
+fn rbf_block(block: &[[f64; LANES]], cs: &[f64; LANES], x: &[f64], gamma: f64) -> [f64; LANES] {
+    let mut d2 = [0.0; LANES];
+    for (col, xj) in block.iter().zip(x) {
+        for l in 0..LANES {
+            let t = xj - col[l];
+            d2[l] += t * t;
+        }
+    }
+    let mut ck = [0.0; LANES];
+    for l in 0..LANES {
+        ck[l] = cs[l] * kernel::exp_nonpositive(-gamma * d2[l]);
+    }
+    ck
+}
+
 /// Support vectors in blocks of [`LANES`], feature-major inside a block
 /// (`values[(block·d + j)·LANES + lane]`), the last block padded with zero coefficients,
 /// so the kernel sums of a block vectorise across support vectors.
@@ -448,25 +466,19 @@ impl SvrModel {
         if x.len() != self.n_features {
             return f64::NAN;
         }
-        let d = self.n_features;
-        let mut sum = 0.0;
-        match self.kernel {
-            Kernel::Rbf => {
-                for (sv, c) in self.support.chunks_exact(d).zip(&self.coef) {
-                    sum +=
-                        c * kernel::exp_nonpositive(-self.gamma * kernel::squared_distance(sv, x));
-                }
-            }
-            Kernel::Linear => {
-                for (sv, c) in self.support.chunks_exact(d).zip(&self.coef) {
-                    sum += c * kernel::dot(sv, x);
-                }
-            }
-        }
+        let sum = match self.kernel {
+            Kernel::Rbf => self.rbf_sums(x, None),
+            Kernel::Linear => self
+                .support
+                .chunks_exact(self.n_features)
+                .zip(&self.coef)
+                .map(|(sv, c)| c * kernel::dot(sv, x))
+                .sum(),
+        };
         sum - self.rho
     }
 
-    /// f(x) as [`predict`](Self::predict) gives it (to rounding), and its gradient ∂f/∂x written into
+    /// f(x) as [`predict`](Self::predict) gives it, and its gradient ∂f/∂x written into
     /// `gradient` (one value per feature).
     ///
     /// RBF: ∂/∂x exp(−γ‖x − s‖²) = −2γ(x − s)·exp(−γ‖x − s‖²), summed with the dual
@@ -479,56 +491,94 @@ impl SvrModel {
         if d == 0 || x.len() != d || gradient.len() != d {
             return f64::NAN;
         }
-        gradient.fill(0.0);
-        let mut sum = 0.0;
-        match self.kernel {
+        let sum = match self.kernel {
             Kernel::Rbf => {
-                // Blocks of LANES support vectors, transposed: every inner loop runs
-                // across the block's support vectors and vectorises. The sum's order
-                // differs from `predict`'s, so the two agree to rounding, not bit for bit.
+                let mut lanes = vec![[0.0; LANES]; d];
+                let sum = self.rbf_sums(x, Some(&mut lanes));
                 let g2 = -2.0 * self.gamma;
-                let mut sums = [0.0; LANES];
-                for (block, cs) in self
-                    .lanes
-                    .values
-                    .chunks_exact(d * LANES)
-                    .zip(self.lanes.coef.chunks_exact(LANES))
-                {
-                    let mut d2 = [0.0; LANES];
-                    for (col, xj) in block.chunks_exact(LANES).zip(x) {
-                        for (a, s) in d2.iter_mut().zip(col) {
-                            let t = xj - s;
-                            *a += t * t;
-                        }
-                    }
-                    let mut ck = [0.0; LANES];
-                    for ((k, a), c) in ck.iter_mut().zip(&d2).zip(cs) {
-                        *k = c * kernel::exp_nonpositive(-self.gamma * a);
-                    }
-                    for (acc, k) in sums.iter_mut().zip(&ck) {
-                        *acc += k;
-                    }
-                    for ((g, col), xj) in gradient.iter_mut().zip(block.chunks_exact(LANES)).zip(x)
-                    {
-                        let mut acc = 0.0;
-                        for (k, s) in ck.iter().zip(col) {
-                            acc += k * (xj - s);
-                        }
-                        *g += g2 * acc;
-                    }
+                for (g, l) in gradient.iter_mut().zip(&lanes) {
+                    *g = g2 * l.iter().sum::<f64>();
                 }
-                sum = sums.iter().sum();
+                sum
             }
             Kernel::Linear => {
+                gradient.fill(0.0);
+                let mut sum = 0.0;
                 for (sv, c) in self.support.chunks_exact(d).zip(&self.coef) {
                     sum += c * kernel::dot(sv, x);
                     for (g, si) in gradient.iter_mut().zip(sv) {
                         *g += c * si;
                     }
                 }
+                sum
+            }
+        };
+        sum - self.rho
+    }
+
+    /// Σ coef_i K(sv_i, x) over the RBF model's support vectors, and with `gradient` the
+    /// per-feature sums Σ coef_i K(sv_i, x)·(x_j − s_ij), each kept per lane. The AVX2
+    /// copy when the CPU has it (the same operations in the same order, so bit-identical;
+    /// see `simd`).
+    fn rbf_sums(&self, x: &[f64], gradient: Option<&mut [[f64; LANES]]>) -> f64 {
+        #[cfg(target_arch = "x86_64")]
+        if crate::simd::avx2() {
+            #[allow(unsafe_code)]
+            // SAFETY: `simd::avx2()` has just checked that this CPU supports AVX2, the only
+            // requirement of calling a function compiled with `target_feature(enable = "avx2")`.
+            return unsafe { self.rbf_sums_avx2(x, gradient) };
+        }
+        self.rbf_sums_portable(x, gradient)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    fn rbf_sums_avx2(&self, x: &[f64], gradient: Option<&mut [[f64; LANES]]>) -> f64 {
+        self.rbf_sums_portable(x, gradient)
+    }
+
+    /// Blocks of [`LANES`] support vectors, transposed: every inner loop runs across the
+    /// block's support vectors on fixed-size arrays, so it vectorises, and every sum is
+    /// kept per lane until the end (no reduction inside the loop).
+    #[inline(always)]
+    fn rbf_sums_portable(&self, x: &[f64], gradient: Option<&mut [[f64; LANES]]>) -> f64 {
+        let d = self.n_features;
+        let (columns, _) = self.lanes.values.as_chunks::<LANES>();
+        let (coef, _) = self.lanes.coef.as_chunks::<LANES>();
+        let mut sums = [0.0; LANES];
+        match gradient {
+            None => {
+                for (block, cs) in columns.chunks_exact(d).zip(coef) {
+                    let ck = rbf_block(block, cs, x, self.gamma);
+                    for l in 0..LANES {
+                        sums[l] += ck[l];
+                    }
+                }
+            }
+            Some(g) => {
+                // The kernel values first, then one pass per feature with its lane sums in
+                // registers (accumulating all features per block would go through memory).
+                let mut cks = Vec::with_capacity(coef.len());
+                for (block, cs) in columns.chunks_exact(d).zip(coef) {
+                    let ck = rbf_block(block, cs, x, self.gamma);
+                    for l in 0..LANES {
+                        sums[l] += ck[l];
+                    }
+                    cks.push(ck);
+                }
+                for (j, (gl, xj)) in g.iter_mut().zip(x).enumerate() {
+                    let mut acc = [0.0; LANES];
+                    for (ck, block) in cks.iter().zip(columns.chunks_exact(d)) {
+                        let col = &block[j];
+                        for l in 0..LANES {
+                            acc[l] += ck[l] * (xj - col[l]);
+                        }
+                    }
+                    *gl = acc;
+                }
             }
         }
-        sum - self.rho
+        sums.iter().sum()
     }
 
     /// [`predict`](Self::predict) with a check of the dimension.
@@ -600,6 +650,57 @@ mod tests {
             .collect();
         let y = x.iter().map(|r| (5.0 * r[0]).sin() + 0.3 * r[1]).collect();
         (x, y)
+    }
+
+    /// The blocked, lane-summed prediction against the plain sum Σ coef_i K(sv_i, x) − ρ;
+    /// its gradient against central differences; the value of `predict_with_gradient` is
+    /// `predict`'s bit for bit; the AVX2 and portable copies agree bit for bit.
+    #[test]
+    fn blocked_prediction_and_gradient_match_the_plain_sum_and_finite_differences() {
+        let (x, y) = data();
+        // 80 rows with a small ε: most are support vectors, so the last block is partial.
+        let m = SvrModel::fit(&x, &y, &SvrParams::from_sigma(10.0, 0.001, 0.4))
+            .unwrap()
+            .model;
+        assert!(
+            !m.n_support().is_multiple_of(LANES) && m.n_support() > 2 * LANES,
+            "{}",
+            m.n_support()
+        );
+        let plain = |q: &[f64]| -> f64 {
+            m.support
+                .chunks_exact(m.n_features)
+                .zip(&m.coef)
+                .map(|(sv, c)| {
+                    let d2: f64 = sv.iter().zip(q).map(|(a, b)| (a - b) * (a - b)).sum();
+                    c * (-m.gamma * d2).exp()
+                })
+                .sum::<f64>()
+                - m.rho
+        };
+        for q in [[0.1, 0.9], [0.5, -0.2], [0.93, 0.0], [2.0, 3.0]] {
+            let f = m.predict(&q);
+            assert!((f - plain(&q)).abs() < 1e-12 * (1.0 + f.abs()), "{q:?}");
+            let mut g = [0.0; 2];
+            assert_eq!(m.predict_with_gradient(&q, &mut g).to_bits(), f.to_bits());
+            for j in 0..2 {
+                let h: f64 = 1e-6;
+                let (mut a, mut b) = (q, q);
+                a[j] += h;
+                b[j] -= h;
+                let fd: f64 = (m.predict(&a) - m.predict(&b)) / (2.0 * h);
+                assert!(
+                    (g[j] - fd).abs() < 1e-6 * (1.0 + fd.abs()),
+                    "{q:?} {j}: {} vs {fd}",
+                    g[j]
+                );
+            }
+            let mut gp = [0.0; 2];
+            let (fp, ap) =
+                crate::simd::portable(|| (m.predict(&q), m.predict_with_gradient(&q, &mut gp)));
+            assert_eq!((fp.to_bits(), ap.to_bits()), (f.to_bits(), f.to_bits()));
+            assert_eq!(gp.map(f64::to_bits), g.map(f64::to_bits));
+        }
     }
 
     #[test]
