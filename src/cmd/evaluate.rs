@@ -6,7 +6,10 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
-use dslv_svr::{AnyModel, EvalBlock, Evaluation, IcrModel, comparison_table, evaluate, pose_table};
+use dslv_svr::{
+    AnyModel, EvalBlock, Evaluation, IcrModel, comparison_table, evaluate, evaluate_each,
+    pose_table,
+};
 use dslv_types::{CommandMode, Trajectory};
 use serde::Serialize;
 
@@ -110,7 +113,8 @@ pub fn run(a: Args) -> Result<()> {
                 }
             }
         }
-        let e = evaluate(model, &trajectories, block)
+        // Pooled and per run in one pass.
+        let (e, each) = evaluate_each(model, &trajectories, block)
             .map_err(|e| runs.explain(e))
             .with_context(|| format!("cannot evaluate {}", path.display()))?;
         if e.pairs < MIN_PAIRS {
@@ -122,8 +126,8 @@ pub fn run(a: Args) -> Result<()> {
                 e.pairs
             );
         }
-        for (t, run) in trajectories.iter().zip(&a.data) {
-            let one = evaluate(model, std::slice::from_ref(t), block).with_context(|| {
+        for (one, run) in each.into_iter().zip(&a.data) {
+            let one = one.with_context(|| {
                 format!("cannot evaluate {} on {}", path.display(), run.display())
             })?;
             rows.push(Row::new(

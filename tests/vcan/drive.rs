@@ -797,7 +797,8 @@ fn fault_stops_safely(test: &str, fault: &str, kinds: &[&str]) -> (Rig, String) 
     let mut drive = rig.drive(&["--left", "800", "--right", "800", "--duration", "30"]);
     let from = rig.wait_enabled(&drive, 1);
     let t0 = Instant::now();
-    // Faults act 1 s after enabling; the run is 30 s: it must end long before.
+    // Faults act 2 s after enabling (about 20 cycles before them, so the recording up to the
+    // fault has samples even when the VM is slow); the run is 30 s: it must end long before.
     let (code, out) = rig.finish(&mut drive, STOP_LIMIT + Duration::from_secs(1));
     assert!(
         t0.elapsed() < Duration::from_secs(15),
@@ -810,9 +811,10 @@ fn fault_stops_safely(test: &str, fault: &str, kinds: &[&str]) -> (Rig, String) 
         assert_safe_stop(&frames, node, from);
     }
     // The recording up to the fault is intact: complete, valid, kept under the partial
-    // name. (How many samples the second before the fault gave depends on how many
-    // cycles had both drives' feedback from their own SYNC; under software emulation in
-    // the VM that is a few of the ten.)
+    // name. (How many samples the two seconds before the fault gave depends on how many
+    // cycles had both drives' feedback in time; under software emulation in a loaded VM
+    // that can be a few of the twenty. CI stop 21 saw 0 with the fault at 1 s, before
+    // the cycle boundaries moved to the SYNC's echo.)
     let traj = Trajectory::read(dslv_types::partial_path(&rig.record()))
         .expect("recording after a safety stop");
     traj.validate().expect("a valid recording");
@@ -825,7 +827,7 @@ fn fault_stops_safely(test: &str, fault: &str, kinds: &[&str]) -> (Rig, String) 
 fn lost_drive_heartbeat_stops_the_drives_safely() {
     let (mut rig, out) = fault_stops_safely(
         "lost_drive_heartbeat_stops_the_drives_safely",
-        "heartbeat-stop:left@1",
+        "heartbeat-stop:left@2",
         &["heartbeat-lost"],
     );
     assert!(
@@ -840,7 +842,7 @@ fn lost_drive_heartbeat_stops_the_drives_safely() {
 fn drive_fault_emcy_stops_the_drives_safely() {
     let (mut rig, out) = fault_stops_safely(
         "drive_fault_emcy_stops_the_drives_safely",
-        "drive-fault:right@1",
+        "drive-fault:right@2",
         &["drive-fault"],
     );
     let frames = rig.frames();
@@ -860,7 +862,7 @@ fn drive_fault_emcy_stops_the_drives_safely() {
 fn stale_feedback_stops_the_drives_safely() {
     let (mut rig, _) = fault_stops_safely(
         "stale_feedback_stops_the_drives_safely",
-        "stale-feedback:left@1",
+        "stale-feedback:left@2",
         &["stale-feedback"],
     );
     end(&mut rig);
@@ -871,7 +873,7 @@ fn stale_feedback_stops_the_drives_safely() {
 fn silent_drive_stops_the_drives_safely() {
     let (mut rig, _) = fault_stops_safely(
         "silent_drive_stops_the_drives_safely",
-        "silence:right@1",
+        "silence:right@2",
         &["stale-feedback", "heartbeat-lost"],
     );
     end(&mut rig);

@@ -211,6 +211,20 @@ pub fn evaluate(
     trajectories: &[Trajectory],
     block: EvalBlock,
 ) -> Result<Evaluation, SvrError> {
+    evaluate_each(model, trajectories, block).map(|(pooled, _)| pooled)
+}
+
+/// [`evaluate`] on all `trajectories` together (the pooled evaluation, as `evaluate`
+/// gives it, bit for bit) and on each alone, in one pass: every prediction and free run
+/// is made once and counted in both. A run whose block has fewer than two samples has
+/// [`SvrError::NotEnoughPairs`] in its place (the pooled evaluation skips it).
+///
+/// Errors: as [`evaluate`], for the pooled evaluation.
+pub fn evaluate_each(
+    model: &dyn OneStepModel,
+    trajectories: &[Trajectory],
+    block: EvalBlock,
+) -> Result<(Evaluation, Vec<Result<Evaluation, SvrError>>), SvrError> {
     let dt = pipeline::check_trajectories(trajectories)?;
     model.check_inputs(trajectories)?;
     let features = model.features();
@@ -222,26 +236,22 @@ pub fn evaluate(
             found_s: dt,
         });
     }
-    let mut sse = [0.0; 6];
-    let mut sse_persist = [0.0; 6];
-    let mut truths: Vec<[f64; 6]> = Vec::new();
-    let mut horizons: Vec<FitSums> = vec![FitSums::default(); HORIZONS.len() + 1];
     let pose_steps: Vec<usize> = POSE_HORIZONS_S
         .iter()
         .map(|h| (h / model_dt).round() as usize)
         .collect();
     let stride = ((POSE_WINDOW_STRIDE_S / model_dt).round() as usize).max(1);
-    let mut pose: Vec<PoseSums> = POSE_HORIZONS_S
-        .iter()
-        .map(|_| PoseSums::default())
-        .collect();
+    let mut pooled = Sums::new();
+    let mut each = Vec::with_capacity(trajectories.len());
     for tr in trajectories {
+        let mut one = Sums::new();
         let from = match block {
             EvalBlock::Test => pipeline::split_index(tr.samples.len(), model.train_fraction()),
             EvalBlock::Whole => 0,
         };
         let s = &tr.samples[from..];
         if s.len() < 2 {
+            each.push(one);
             continue;
         }
         // `check_inputs` made sure every sample has its input.
@@ -249,16 +259,24 @@ pub fn evaluate(
             .iter()
             .map(|x| features.drive_input(x).unwrap_or([f64::NAN; 2]))
             .collect();
-        pose_windows(model, s, &u, &pose_steps, stride, &mut pose);
+        pose_windows(model, s, &u, &pose_steps, stride, &mut one.pose);
+        for (p, o) in pooled.pose.iter_mut().zip(&one.pose) {
+            p.extend(o);
+        }
         for (i, w) in s.windows(2).enumerate() {
             let now = w[0].state.to_array();
             let truth = w[1].state.to_array();
             let pred = model.predict_next(&w[0].state, u[i]).to_array();
             for j in 0..6 {
-                sse[j] += error(j, truth[j], pred[j]).powi(2);
-                sse_persist[j] += error(j, truth[j], now[j]).powi(2);
+                let e = error(j, truth[j], pred[j]).powi(2);
+                let h = error(j, truth[j], now[j]).powi(2);
+                for sums in [&mut pooled, &mut one] {
+                    sums.sse[j] += e;
+                    sums.sse_persist[j] += h;
+                }
             }
-            truths.push(truth);
+            pooled.truths.push(truth);
+            one.truths.push(truth);
         }
         let whole = s.len() - 1;
         for (k, h) in HORIZONS.iter().copied().chain([whole]).enumerate() {
@@ -270,88 +288,147 @@ pub fn evaluate(
                     .iter()
                     .map(|x| x.state.to_array())
                     .collect();
-                let acc = &mut horizons[k];
-                acc.windows += 1;
+                for sums in [&mut pooled, &mut one] {
+                    sums.horizons[k].windows += 1;
+                }
                 for j in 0..6 {
                     let mean = window.iter().map(|v| v[j]).sum::<f64>() / h as f64;
                     for (v, p) in window.iter().zip(&run) {
                         let p: &VehicleState = p;
-                        acc.sse[j] += error(j, v[j], p.to_array()[j]).powi(2);
-                        acc.sst[j] += (v[j] - mean).powi(2);
-                        acc.sse_hold[j] += error(j, v[j], init[j]).powi(2);
+                        let e = error(j, v[j], p.to_array()[j]).powi(2);
+                        let t = (v[j] - mean).powi(2);
+                        let hold = error(j, v[j], init[j]).powi(2);
+                        for sums in [&mut pooled, &mut one] {
+                            let acc = &mut sums.horizons[k];
+                            acc.sse[j] += e;
+                            acc.sst[j] += t;
+                            acc.sse_hold[j] += hold;
+                        }
                     }
                 }
                 start += h;
             }
         }
+        each.push(one);
     }
-    let n = truths.len();
-    if n == 0 {
-        return Err(SvrError::NotEnoughPairs {
-            what: "the evaluated blocks".into(),
-            found: 0,
-            needed: 1,
-        });
+    let kind = model.kind();
+    let pooled = pooled.finish(kind, block, features, trajectories.len())?;
+    let each = each
+        .into_iter()
+        .map(|one| one.finish(kind, block, features, 1))
+        .collect();
+    Ok((pooled, each))
+}
+
+/// What an evaluation adds up over its pairs and windows.
+struct Sums {
+    sse: [f64; 6],
+    sse_persist: [f64; 6],
+    truths: Vec<[f64; 6]>,
+    horizons: Vec<FitSums>,
+    pose: Vec<PoseSums>,
+}
+
+impl PoseSums {
+    fn extend(&mut self, o: &PoseSums) {
+        self.pos.extend(&o.pos);
+        self.head.extend(&o.head);
+        self.pos_hold.extend(&o.pos_hold);
+        self.head_hold.extend(&o.head_hold);
     }
-    let states = (0..6)
-        .map(|j| {
-            let mean = truths.iter().map(|t| t[j]).sum::<f64>() / n as f64;
-            let sst: f64 = truths.iter().map(|t| (t[j] - mean).powi(2)).sum();
-            let mse = sse[j] / n as f64;
-            let persistence_mse = sse_persist[j] / n as f64;
-            StateScore {
-                state: VehicleState::NAMES[j].to_string(),
-                unit: UNITS[j].to_string(),
-                mse,
-                r2: if sst > 0.0 {
-                    1.0 - sse[j] / sst
-                } else {
-                    f64::NAN
-                },
-                persistence_mse,
-                skill: if persistence_mse > 0.0 {
-                    1.0 - mse / persistence_mse
-                } else {
-                    f64::NAN
-                },
-                free_run: horizons
-                    .iter()
-                    .enumerate()
-                    .map(|(k, acc)| FreeRunFit {
-                        horizon: HORIZONS.get(k).copied(),
-                        windows: acc.windows,
-                        fit_percent: fit_percent(acc.sse[j], acc.sst[j])
-                            .filter(|_| acc.windows > 0),
-                        persistence_fit_percent: fit_percent(acc.sse_hold[j], acc.sst[j])
-                            .filter(|_| acc.windows > 0),
-                    })
-                    .collect(),
-            }
+}
+
+impl Sums {
+    fn new() -> Self {
+        Self {
+            sse: [0.0; 6],
+            sse_persist: [0.0; 6],
+            truths: Vec::new(),
+            horizons: vec![FitSums::default(); HORIZONS.len() + 1],
+            pose: POSE_HORIZONS_S
+                .iter()
+                .map(|_| PoseSums::default())
+                .collect(),
+        }
+    }
+
+    fn finish(
+        mut self,
+        kind: ModelKind,
+        block: EvalBlock,
+        features: FeatureSet,
+        trajectories: usize,
+    ) -> Result<Evaluation, SvrError> {
+        let (sse, sse_persist, truths, horizons) =
+            (self.sse, self.sse_persist, &self.truths, &self.horizons);
+        let n = truths.len();
+        if n == 0 {
+            return Err(SvrError::NotEnoughPairs {
+                what: "the evaluated blocks".into(),
+                found: 0,
+                needed: 1,
+            });
+        }
+        let states = (0..6)
+            .map(|j| {
+                let mean = truths.iter().map(|t| t[j]).sum::<f64>() / n as f64;
+                let sst: f64 = truths.iter().map(|t| (t[j] - mean).powi(2)).sum();
+                let mse = sse[j] / n as f64;
+                let persistence_mse = sse_persist[j] / n as f64;
+                StateScore {
+                    state: VehicleState::NAMES[j].to_string(),
+                    unit: UNITS[j].to_string(),
+                    mse,
+                    r2: if sst > 0.0 {
+                        1.0 - sse[j] / sst
+                    } else {
+                        f64::NAN
+                    },
+                    persistence_mse,
+                    skill: if persistence_mse > 0.0 {
+                        1.0 - mse / persistence_mse
+                    } else {
+                        f64::NAN
+                    },
+                    free_run: horizons
+                        .iter()
+                        .enumerate()
+                        .map(|(k, acc)| FreeRunFit {
+                            horizon: HORIZONS.get(k).copied(),
+                            windows: acc.windows,
+                            fit_percent: fit_percent(acc.sse[j], acc.sst[j])
+                                .filter(|_| acc.windows > 0),
+                            persistence_fit_percent: fit_percent(acc.sse_hold[j], acc.sst[j])
+                                .filter(|_| acc.windows > 0),
+                        })
+                        .collect(),
+                }
+            })
+            .collect();
+        let pose = POSE_HORIZONS_S
+            .iter()
+            .zip(self.pose.iter_mut())
+            .map(|(h, acc)| PoseError {
+                horizon_s: *h,
+                windows: acc.pos.len(),
+                position_max_m: acc.pos.iter().copied().reduce(f64::max),
+                heading_max_deg: acc.head.iter().copied().reduce(f64::max),
+                position_median_m: median(&mut acc.pos),
+                heading_median_deg: median(&mut acc.head),
+                persistence_position_median_m: median(&mut acc.pos_hold),
+                persistence_heading_median_deg: median(&mut acc.head_hold),
+            })
+            .collect();
+        Ok(Evaluation {
+            kind,
+            block,
+            features,
+            trajectories,
+            pairs: n,
+            states,
+            pose,
         })
-        .collect();
-    let pose = POSE_HORIZONS_S
-        .iter()
-        .zip(pose.iter_mut())
-        .map(|(h, acc)| PoseError {
-            horizon_s: *h,
-            windows: acc.pos.len(),
-            position_max_m: acc.pos.iter().copied().reduce(f64::max),
-            heading_max_deg: acc.head.iter().copied().reduce(f64::max),
-            position_median_m: median(&mut acc.pos),
-            heading_median_deg: median(&mut acc.head),
-            persistence_position_median_m: median(&mut acc.pos_hold),
-            persistence_heading_median_deg: median(&mut acc.head_hold),
-        })
-        .collect();
-    Ok(Evaluation {
-        kind: model.kind(),
-        block,
-        features,
-        trajectories: trajectories.len(),
-        pairs: n,
-        states,
-        pose,
-    })
+    }
 }
 
 fn pct(v: Option<f64>) -> String {
@@ -541,5 +618,27 @@ mod tests {
             evaluate(model, &[other], EvalBlock::Whole),
             Err(SvrError::SampleIntervalMismatch { .. })
         ));
+    }
+
+    /// Contract: one pass gives the pooled evaluation and each run's own, the same as
+    /// evaluating the runs together and one by one.
+    #[test]
+    fn each_run_is_evaluated_as_if_alone_in_the_same_pass() {
+        let model = tiny_model();
+        let runs = runs();
+        for block in [EvalBlock::Test, EvalBlock::Whole] {
+            let (pooled, each) = evaluate_each(model, &runs, block).unwrap();
+            assert_eq!(pooled, evaluate(model, &runs, block).unwrap());
+            assert_eq!(each.len(), runs.len());
+            let mut pairs = 0;
+            for (run, alone) in runs.iter().zip(&each) {
+                let alone = alone.as_ref().unwrap();
+                let direct = evaluate(model, std::slice::from_ref(run), block).unwrap();
+                assert_eq!(alone, &direct);
+                pairs += alone.pairs;
+            }
+            assert_eq!(pooled.pairs, pairs);
+            assert_ne!(each[0].as_ref().unwrap(), &pooled);
+        }
     }
 }

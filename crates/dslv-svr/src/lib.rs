@@ -50,7 +50,7 @@ pub use bayes::BayesConfig;
 pub use error::SvrError;
 pub use eval::{
     EvalBlock, Evaluation, FreeRunFit, HORIZONS, POSE_HORIZONS_S, POSE_WINDOW_STRIDE_S, PoseError,
-    StateScore, comparison_table, evaluate, pose_table,
+    StateScore, comparison_table, evaluate, evaluate_each, pose_table,
 };
 pub use features::{FeatureChoice, FeatureSet};
 pub use fitness::{FitnessMode, Hyperparameters, SearchBox, SearchMethod, SearchSpace};
