@@ -2,15 +2,16 @@
 //! on the nominal ICR model, and on an SVR model of a few thousand support vectors per
 //! state fitted in the setup on a synthetic excitation run of that ICR model. The setup
 //! also prints predict/linearise times and a closed-loop survey run's metrics with the
-//! SVR model.
+//! SVR model. With `DSLV_BENCH_MODEL=M.msgpack` (a file of `dslv train`) it also times one
+//! solve on that model (`mpc_solve/file`).
 
 use std::hint::black_box;
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use dslv_control::{Controller, Mpc, MpcOptions, Path};
 use dslv_svr::{
-    FeatureChoice, FitnessMode, IcrModel, MotionModel, OneStepModel, PsoConfig, SearchBox,
-    TrainConfig,
+    AnyModel, FeatureChoice, FitnessMode, IcrModel, MotionModel, OneStepModel, PsoConfig,
+    SearchBox, TrainConfig,
 };
 use dslv_types::{
     BeltSpeeds, DriveForces, MetresPerSecond, Sample, Seconds, Source, TrackCommand, Trajectory,
@@ -104,28 +105,38 @@ fn one_solve(c: &mut Criterion, name: &str, model: &dyn OneStepModel) {
     });
 }
 
-fn solves(c: &mut Criterion) {
-    let icr = IcrModel::nominal(1.3, DT);
-    one_solve(c, "mpc_solve/icr", &icr);
-    let svr = svr_model(&icr);
-    let n: Vec<usize> = svr.states().iter().map(|m| m.svr.n_support()).collect();
-    eprintln!("SVR support vectors per state model: {n:?}");
+/// Prints the mean time of one `predict_next` and one `linearise` of `model`.
+fn model_times(name: &str, model: &dyn OneStepModel) {
     let s = VehicleState::from_array([1.0, 2.0, 0.3, 0.3, 0.0, 0.05]);
     let started = std::time::Instant::now();
     for _ in 0..200 {
-        black_box(svr.predict_next(black_box(&s), [0.3, 0.32]));
+        black_box(model.predict_next(black_box(&s), [0.3, 0.32]));
     }
     let predict = started.elapsed().as_secs_f64() / 200.0;
     let started = std::time::Instant::now();
     for _ in 0..200 {
-        black_box(svr.linearise(black_box(&s), [0.3, 0.32]));
+        black_box(model.linearise(black_box(&s), [0.3, 0.32]));
     }
     let linearise = started.elapsed().as_secs_f64() / 200.0;
     eprintln!(
-        "SVR predict_next {:.3} ms, linearise {:.3} ms",
+        "{name} predict_next {:.3} ms, linearise {:.3} ms",
         predict * 1e3,
         linearise * 1e3
     );
+}
+
+fn solves(c: &mut Criterion) {
+    let icr = IcrModel::nominal(1.3, DT);
+    one_solve(c, "mpc_solve/icr", &icr);
+    if let Some(file) = std::env::var_os("DSLV_BENCH_MODEL") {
+        let model = AnyModel::load(std::path::Path::new(&file)).expect("DSLV_BENCH_MODEL");
+        model_times("model file", model.as_model());
+        one_solve(c, "mpc_solve/file", model.as_model());
+    }
+    let svr = svr_model(&icr);
+    let n: Vec<usize> = svr.states().iter().map(|m| m.svr.n_support()).collect();
+    eprintln!("SVR support vectors per state model: {n:?}");
+    model_times("SVR", &svr);
     one_solve(c, "mpc_solve/svr", &svr);
     // The closed loop the solve-time targets are about: the whole survey, the SVR model
     // in the controller, its ICR source as the plant.
