@@ -6,7 +6,7 @@ use std::hint::black_box;
 use std::time::Instant;
 
 use criterion::{Criterion, criterion_group, criterion_main};
-use dslv_sim::{Scenario, SimConfig, Simulator, simulate};
+use dslv_sim::{Scenario, ShoeMotion, SimConfig, Simulator, simulate};
 use dslv_types::{DriveExpr, DriveForces, Newtons, Seconds, TrackCommand};
 
 fn one_step(c: &mut Criterion) {
@@ -36,6 +36,16 @@ fn one_step(c: &mut Criterion) {
         sim.step(speeds).expect("warm-up");
     }
     group.bench_function("2x24_shoes_speed_servo", |b| {
+        b.iter(|| sim.step(black_box(speeds)).expect("step"))
+    });
+    // The same with the shoes riding on their belts (`tracks.shoes = "moving"`).
+    let mut moving = config.clone();
+    moving.tracks.shoes = ShoeMotion::Moving;
+    let mut sim = Simulator::new(&moving).expect("moving shoes");
+    for _ in 0..1000 {
+        sim.step(speeds).expect("warm-up");
+    }
+    group.bench_function("2x24_moving_shoes_speed_servo", |b| {
         b.iter(|| sim.step(black_box(speeds)).expect("step"))
     });
     group.finish();

@@ -86,6 +86,8 @@ pub struct TrackParameters {
     /// (no calibration). The displacement model's Figure 10a calibration was 0.025
     /// (`configs/vehicle/displacement.toml`, docs/simulator.md).
     pub lateral_shear_factor: f64,
+    /// How the shoes of the ground run move (see [`ShoeMotion`]). Default `welded`.
+    pub shoes: ShoeMotion,
 }
 
 impl Default for TrackParameters {
@@ -101,8 +103,24 @@ impl Default for TrackParameters {
             internal_resistance_n: 5.0,
             internal_damping_n_per_mps: 10.0,
             lateral_shear_factor: 1.0,
+            shoes: ShoeMotion::Welded,
         }
     }
+}
+
+/// How the shoe bodies of a track's ground run move relative to the hull.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ShoeMotion {
+    /// The shoes are fixed to the hull at evenly spaced stations; the belt's shear history
+    /// is carried past them by an upwind advection of a per-station state. The default.
+    #[default]
+    Welded,
+    /// The shoes ride on their belt: per track a belt body on a prismatic multibody joint
+    /// along the hull's x axis carries the shoes at the belt speed; a shoe that leaves the
+    /// contact at one end re-enters at the other with no shear history, so each shoe's
+    /// shear state is its own contact history (j = i·x on a straight run).
+    Moving,
 }
 
 /// How the soil's shear acts on a belt element in contact.
@@ -463,6 +481,12 @@ pub struct TerrainParameters {
     /// Direction of steepest ascent in the ground frame, counter-clockwise from +X
     /// \[degrees\]. Default 0.
     pub slope_azimuth_deg: f64,
+    /// Cell size of the terrain memory \[m\]: a ground-fixed grid whose cells keep the
+    /// largest pressure a track has left on them (its plastic sinkage), so a later pass,
+    /// a loop crossing its own track, reloads disturbed soil along RecurDyn's
+    /// unloading–reloading line (`soil.sinkage_ratio`). 0 = no memory (every shoe on
+    /// virgin soil). Default 0.
+    pub memory_cell_m: f64,
 }
 
 /// Everything the simulator needs. `Default` is the seed paper's full-scale vehicle on the
@@ -664,6 +688,12 @@ impl SimConfig {
             g.slope_azimuth_deg,
             true,
             "a finite angle",
+        )?;
+        check(
+            "terrain.memory_cell_m",
+            g.memory_cell_m,
+            g.memory_cell_m == 0.0 || (0.005..=10.0).contains(&g.memory_cell_m),
+            "0 (no terrain memory) or a cell size in [0.005, 10] m",
         )?;
         let t = &self.tracks;
         positive("tracks.contact_length_m", t.contact_length_m)?;
@@ -1014,6 +1044,24 @@ mod tests {
         assert_eq!(seed.soil, SoilParameters::seed());
         let deep = SimConfig::load(&root.join("soil/deep_sea.toml")).expect("deep_sea.toml");
         assert_eq!(deep.soil, SoilParameters::deep_sea());
+        let moving = SimConfig::load(&root.join("vehicle/moving_shoes.toml")).expect("moving");
+        assert_eq!(moving.tracks.shoes, ShoeMotion::Moving);
+        let memory = SimConfig::load(&root.join("vehicle/terrain_memory.toml")).expect("memory");
+        assert_eq!(memory.terrain.memory_cell_m, 0.1);
+    }
+
+    #[test]
+    fn terrain_memory_cell_out_of_range_is_a_typed_error() {
+        for bad in [-0.1, 0.001, 11.0, f64::NAN] {
+            let mut c = SimConfig::default();
+            c.terrain.memory_cell_m = bad;
+            assert!(
+                matches!(c.validate(), Err(SimError::InvalidConfig { field, .. }) if field == "terrain.memory_cell_m"),
+                "{bad}"
+            );
+        }
+        let e = SimConfig::from_toml("[tracks]\nshoes = \"sliding\"\n").expect_err("unknown");
+        assert!(matches!(e, SimError::Toml { .. }), "{e}");
     }
 
     #[test]

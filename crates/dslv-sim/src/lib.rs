@@ -34,7 +34,7 @@ mod validation;
 
 pub use config::{
     DriveParameters, IntegrationParameters, MotorParameters, SensorParameters, ShearModel,
-    SimConfig, SoilParameters, TerrainParameters, TrackParameters, VehicleParameters,
+    ShoeMotion, SimConfig, SoilParameters, TerrainParameters, TrackParameters, VehicleParameters,
     WaterParameters,
 };
 pub use error::SimError;

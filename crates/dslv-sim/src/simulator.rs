@@ -14,8 +14,8 @@
 //! j_y = \[v(l/2 − x) + Ω(l²/4 − x²)/2\]/V_t exactly at the stations.
 
 use rapier2d_f64::prelude::{
-    FixedJointBuilder, MassProperties, MultibodyJointSet, PhysicsWorld, RigidBodyBuilder,
-    RigidBodyHandle, Vector,
+    FixedJointBuilder, MassProperties, MultibodyJointSet, PhysicsWorld, PrismaticJointBuilder,
+    RigidBodyBuilder, RigidBodyHandle, Vector,
 };
 
 use dslv_types::{
@@ -23,11 +23,16 @@ use dslv_types::{
     TrackCommand, TrackPair, TrackTelemetry, VehicleState,
 };
 
-use crate::config::{ShearModel, SimConfig};
+use crate::config::{ShearModel, ShoeMotion, SimConfig};
 use crate::error::SimError;
 
 /// Speed below which Coulomb-type resistances are smoothed to zero \[m/s\].
 const COULOMB_SMOOTHING_MPS: f64 = 1e-3;
+/// Mass of a moving track's belt body as a share of a shoe's (the shoes carry the mass).
+const BELT_BODY_MASS_SHARE: f64 = 0.01;
+/// How far behind a track's trailing edge the terrain memory is written, in cells: more
+/// than a cell's diagonal, so the cell written is never under a station of the same pass.
+const MEMORY_CLEARANCE_CELLS: f64 = 1.5;
 /// A state beyond this speed \[m/s\] means the integration diverged.
 const DIVERGED_SPEED_MPS: f64 = 1e3;
 
@@ -79,6 +84,9 @@ pub(crate) struct EnergyLedger {
     pub gravity: f64,
     /// Work of the rig that holds belt speeds (zero when the belts are driven).
     pub rig: f64,
+    /// Work of the return runs' Coriolis reaction on the hull (moving shoes; zero when
+    /// welded).
+    pub return_runs: f64,
 }
 
 /// The soil's shear state under one belt element: the stress it carries and the slip path
@@ -116,6 +124,36 @@ impl Shear {
     }
 }
 
+/// Terrain memory: a ground-fixed grid of square cells, each holding the largest normal
+/// pressure a track has left on it \[Pa\] (its plastic sinkage follows from Bekker's curve).
+/// A cell is written when a track's trailing station passes over it, so the pass that loads
+/// it does not read it back; later passes, and a turning track's own front, do.
+#[derive(Clone, Debug)]
+struct TerrainMemory {
+    cell: f64,
+    loaded: std::collections::HashMap<(i64, i64), f64>,
+}
+
+impl TerrainMemory {
+    fn key(&self, p: [f64; 2]) -> (i64, i64) {
+        (
+            (p[0] / self.cell).floor() as i64,
+            (p[1] / self.cell).floor() as i64,
+        )
+    }
+
+    /// The largest pressure left on the cell at ground point `p` \[Pa\] (0 = virgin).
+    fn pressure(&self, p: [f64; 2]) -> f64 {
+        self.loaded.get(&self.key(p)).copied().unwrap_or(0.0)
+    }
+
+    /// Records a pressure on the cell at ground point `p`.
+    fn load(&mut self, p: [f64; 2], pressure: f64) {
+        let e = self.loaded.entry(self.key(p)).or_insert(0.0);
+        *e = e.max(pressure);
+    }
+}
+
 #[derive(Clone, Debug)]
 struct Track {
     /// Lateral position of the track centre line in the body frame \[m\].
@@ -131,11 +169,22 @@ struct Track {
     shear: Vec<Shear>,
     /// Scratch for the advection.
     shear_prev: Vec<Shear>,
+    /// Body-frame x of each shoe at the step's start \[m\]: the fixed stations when welded,
+    /// the stations shifted by the belt's offset when moving.
+    x: Vec<f64>,
+    /// The belt's offset from the stations, in \[−spacing/2, spacing/2) \[m\]
+    /// (`ShoeMotion::Moving`; zero when welded).
+    offset: f64,
     /// Body-frame soil forces on the stations in the last step \[N\].
     force: Vec<[f64; 2]>,
     /// Normal pressure under each station \[Pa\] (uniform on the flat; shifted by the load
     /// transfer on a slope).
     pressure: Vec<f64>,
+    /// Compaction resistance on each station in the last step \[N\] (terrain memory).
+    compaction: Vec<f64>,
+    /// Mean sinkage of the stations in the last step \[m\] (the static sinkage without
+    /// terrain memory).
+    sinkage: f64,
     /// Sum of the longitudinal soil forces in the last step \[N\].
     traction: f64,
     drive: f64,
@@ -157,6 +206,12 @@ struct Derived {
     shear_modulus: f64,
     unloading_ratio: f64,
     model: ShearModel,
+    /// Cell size of the terrain memory \[m\] (0 = none).
+    memory_cell: f64,
+    /// Whether the shoes ride on their belts (`ShoeMotion::Moving`).
+    moving: bool,
+    /// Mass of a moving ground run: its shoes and belt body \[kg\].
+    run_mass: f64,
     lateral_factor: f64,
     compaction_per_station: f64,
     belt_mass: f64,
@@ -203,6 +258,11 @@ pub struct Simulator {
     world: PhysicsWorld,
     hull: RigidBodyHandle,
     shoes: Vec<RigidBodyHandle>,
+    /// Each track's belt body, which carries its shoes (`ShoeMotion::Moving`; empty when
+    /// welded).
+    belts: Vec<RigidBodyHandle>,
+    /// The ground cells that earlier passes have loaded (`terrain.memory_cell_m` > 0).
+    memory: Option<TerrainMemory>,
     tracks: [Track; 2],
     steps: u64,
     theta: f64,
@@ -283,6 +343,9 @@ impl Derived {
             shear_modulus: s.shear_modulus_m,
             unloading_ratio: s.shear_unloading_ratio,
             model: s.shear_model,
+            memory_cell: cfg.terrain.memory_cell_m,
+            moving: t.shoes == ShoeMotion::Moving,
+            run_mass: n as f64 * t.shoe_mass_kg * (1.0 + BELT_BODY_MASS_SHARE / n as f64),
             lateral_factor: t.lateral_shear_factor,
             compaction_per_station: compaction_track / n as f64,
             belt_mass: t.belt_mass_kg,
@@ -327,7 +390,7 @@ impl Derived {
     /// stress the station's belt element carries over its area; under
     /// `ShearModel::Displacement` Janosi–Hanamoto on the belt-carried j, against j.
     fn soil_force(&self, track: &Track, k: usize, kin: &Kinematics) -> [f64; 2] {
-        let x = self.station_x[k];
+        let x = track.x[k];
         let mut f = match self.model {
             ShearModel::SlidingVelocity => {
                 let tau = track.shear[k].tau;
@@ -355,18 +418,27 @@ impl Derived {
         let gy = kin.v + kin.omega_n * x;
         let gm = (gx * gx + gy * gy).sqrt();
         if gm > 0.0 {
-            let per_station = if self.slope_force == [0.0, 0.0] {
-                self.compaction_per_station
-            } else {
-                self.soil
-                    .compaction_resistance(track.pressure[k], self.shoe_width)
-                    / self.n as f64
-            };
+            let per_station = self.station_compaction(track, k);
             let rc = per_station * smooth_sign(gm);
             f[0] -= rc * gx / gm;
             f[1] -= rc * gy / gm;
         }
         f
+    }
+
+    /// Compaction resistance on station `k` of `track` \[N\]: its share of the track's
+    /// Bekker resistance under its pressure, or with terrain memory what sinking into its
+    /// cell costs (`Derived::compaction_work`).
+    fn station_compaction(&self, track: &Track, k: usize) -> f64 {
+        if self.memory_cell > 0.0 {
+            track.compaction[k]
+        } else if self.slope_force == [0.0, 0.0] {
+            self.compaction_per_station
+        } else {
+            self.soil
+                .compaction_resistance(track.pressure[k], self.shoe_width)
+                / self.n as f64
+        }
     }
 
     /// Mohr–Coulomb strength c + p tan φ \[Pa\] under the station at body-frame (x, y)
@@ -443,6 +515,30 @@ impl Derived {
         self.servo_max_force.min(power)
     }
 
+    /// Work per unit area of sinking a shoe at pressure `p` \[Pa\] into soil that earlier
+    /// passes have loaded to `p_u` \[Pa\] (0 = virgin), and the sinkage it reaches \[m\].
+    /// Virgin soil: Bekker's k z0^(n+1)/(n+1) (the compaction resistance per unit width and
+    /// length). Loaded soil rebounded to z_u(1 − r_s) (RecurDyn's unloading line of slope
+    /// k_u = p_u/(z_u r_s), r_s = `soil.sinkage_ratio`) and reloads along it: up to p_u at
+    /// the work ½ p (z − z_u(1 − r_s)), beyond p_u on along the virgin curve.
+    fn compaction_work(&self, p: f64, p_u: f64) -> (f64, f64) {
+        let s = &self.soil;
+        let k = s.bekker_modulus(self.shoe_width);
+        let z0 = s.sinkage(p, self.shoe_width);
+        let virgin = |z: f64| k * z.powf(s.n + 1.0) / (s.n + 1.0);
+        if p_u <= 0.0 {
+            return (virgin(z0), z0);
+        }
+        let z_u = s.sinkage(p_u, self.shoe_width);
+        let rebound = s.sinkage_ratio * z_u;
+        if p <= p_u {
+            let z = z_u - (p_u - p) * rebound / p_u;
+            (0.5 * p * (z - (z_u - rebound)), z)
+        } else {
+            (0.5 * p_u * rebound + virgin(z0) - virgin(z_u), z0)
+        }
+    }
+
     /// Factor on the soil strength at ground point (x, y): bilinear value noise.
     fn strength_factor(&self, x: f64, y: f64) -> f64 {
         if self.variation == 0.0 {
@@ -484,10 +580,20 @@ impl Simulator {
             .iter()
             .map(|x| 2.0 * (shoe_inertia + shoe_mass * (x * x + half_b * half_b)))
             .sum();
+        // A moving track's belt body, at the track's centre line, only carries the shoes:
+        // its mass is a small share of a shoe's (a link of a multibody needs some).
+        let belt_body_mass = if d.moving {
+            BELT_BODY_MASS_SHARE * shoe_mass
+        } else {
+            0.0
+        };
+        let belt_body_inertia = belt_body_mass * t.contact_length_m.powi(2) / 12.0;
+        let belts_inertia_about_cm = 2.0 * (belt_body_inertia + belt_body_mass * half_b * half_b);
         let total_mass = v.mass_kg + v.added_mass_kg;
         let total_inertia = v.yaw_inertia_kgm2 + v.added_yaw_inertia_kgm2;
-        let hull_mass = total_mass - n_shoes as f64 * shoe_mass;
-        let hull_inertia = (total_inertia - shoes_inertia_about_cm).max(0.05 * total_inertia);
+        let hull_mass = total_mass - n_shoes as f64 * shoe_mass - 2.0 * belt_body_mass;
+        let hull_inertia = (total_inertia - shoes_inertia_about_cm - belts_inertia_about_cm)
+            .max(0.05 * total_inertia);
 
         let hull = world.bodies.insert(
             RigidBodyBuilder::dynamic()
@@ -499,8 +605,38 @@ impl Simulator {
                 )),
         );
         let mut shoes = Vec::with_capacity(n_shoes);
+        let mut belts = Vec::new();
         let mut joints = MultibodyJointSet::new();
         for y in [half_b, -half_b] {
+            // Welded shoes hang on the hull; moving ones on a belt body that slides along the
+            // hull's x axis on a kinematic prismatic joint: its speed is the belt's, set each
+            // step from the belt equation (the closed belt loop's return run cancels the
+            // ground run's momentum relative to the hull, which one free prismatic body could
+            // not).
+            let (parent, anchor_y) = if d.moving {
+                let belt = world.bodies.insert(
+                    RigidBodyBuilder::dynamic()
+                        .can_sleep(false)
+                        .translation(v2(0.0, y))
+                        .additional_mass_properties(MassProperties::new(
+                            Vector::ZERO,
+                            belt_body_mass,
+                            belt_body_inertia,
+                        )),
+                );
+                joints.insert_kinematic(
+                    hull,
+                    belt,
+                    PrismaticJointBuilder::new(Vector::X)
+                        .local_anchor1(v2(0.0, y))
+                        .local_anchor2(Vector::ZERO),
+                    true,
+                );
+                belts.push(belt);
+                (belt, 0.0)
+            } else {
+                (hull, y)
+            };
             for &x in &d.station_x {
                 let shoe = world.bodies.insert(
                     RigidBodyBuilder::dynamic()
@@ -513,10 +649,10 @@ impl Simulator {
                         )),
                 );
                 joints.insert(
-                    hull,
+                    parent,
                     shoe,
                     FixedJointBuilder::new()
-                        .local_anchor1(v2(x, y))
+                        .local_anchor1(v2(x, anchor_y))
                         .local_anchor2(Vector::ZERO),
                     true,
                 );
@@ -533,6 +669,10 @@ impl Simulator {
             j_prev: vec![[0.0; 2]; d.n],
             shear: vec![Shear::default(); d.n],
             shear_prev: vec![Shear::default(); d.n],
+            x: d.station_x.clone(),
+            offset: 0.0,
+            compaction: vec![d.compaction_per_station; d.n],
+            sinkage: d.sinkage,
             force: vec![[0.0; 2]; d.n],
             pressure: vec![d.pressure; d.n],
             traction: 0.0,
@@ -545,6 +685,11 @@ impl Simulator {
             world,
             hull,
             shoes,
+            belts,
+            memory: (config.terrain.memory_cell_m > 0.0).then(|| TerrainMemory {
+                cell: config.terrain.memory_cell_m,
+                loaded: std::collections::HashMap::new(),
+            }),
             steps: 0,
             theta: 0.0,
             last_angle: 0.0,
@@ -585,7 +730,7 @@ impl Simulator {
         let tel = |t: &Track| TrackTelemetry {
             belt_speed: MetresPerSecond(t.belt_speed),
             slip: t.slip,
-            sinkage: Metres(self.d.sinkage),
+            sinkage: Metres(t.sinkage),
             sprocket_angle: Radians(t.sprocket_angle),
         };
         TrackPair {
@@ -742,9 +887,26 @@ impl Simulator {
                 let side = if track.y > 0.0 { 1.0 } else { -1.0 };
                 let load = d.normal_load * (0.5 + side * e[1] / d.centre_distance);
                 for k in 0..d.n {
-                    let share = (1.0 + 12.0 * e[0] * d.station_x[k] / (l * l)).max(0.0);
+                    let share = (1.0 + 12.0 * e[0] * track.x[k] / (l * l)).max(0.0);
                     track.pressure[k] = (load * share / d.n as f64).max(0.0) / d.station_area;
                 }
+            }
+        }
+
+        // Terrain memory: each station's compaction resistance and sinkage from the cell under
+        // it (virgin, or loaded by an earlier pass).
+        if let Some(mem) = &self.memory {
+            let d = &self.d;
+            for track in &mut self.tracks {
+                let mut sinkage = 0.0;
+                for k in 0..d.n {
+                    let w = to_world(c, s, [track.x[k], track.y]);
+                    let p_u = mem.pressure([kin.pos[0] + w[0], kin.pos[1] + w[1]]);
+                    let (work, z) = d.compaction_work(track.pressure[k], p_u);
+                    track.compaction[k] = d.shoe_width * work / d.n as f64;
+                    sinkage += z;
+                }
+                track.sinkage = sinkage / d.n as f64;
             }
         }
 
@@ -828,6 +990,34 @@ impl Simulator {
         }
         hull.add_torque(yaw_drag, false);
 
+        // A moving ground run is half a closed belt loop: rapier gives the hull the reaction
+        // of its Coriolis acceleration, 2 m Ω V sideways, which the return run, moving the
+        // other way over the same span, cancels. Its reaction is applied here.
+        let mut return_runs = [[0.0; 2]; 2];
+        if d.moving {
+            for (ti, track) in self.tracks.iter().enumerate() {
+                let f = to_world(c, s, [0.0, -2.0 * d.run_mass * omega_n * belt_mid[ti]]);
+                let at = to_world(c, s, [track.offset, track.y]);
+                let p = hull.translation();
+                hull.add_force_at_point(v2(f[0], f[1]), v2(p.x + at[0], p.y + at[1]), false);
+                return_runs[ti] = f;
+            }
+        }
+
+        // Moving shoes ride on their belt bodies through the step at the belt's mid-step speed
+        // (the ground run moves rearwards relative to the hull when the belt drives forwards).
+        for (ti, &belt) in self.belts.iter().enumerate() {
+            if let Some(link) = self.world.multibody_joints.rigid_body_link(belt).copied()
+                && let Some(mb) = self
+                    .world
+                    .multibody_joints
+                    .get_multibody_mut(link.multibody)
+                && let Some(dof) = mb.link(link.id).map(|l| l.assembly_id())
+            {
+                mb.generalized_velocity_mut()[dof] = -belt_mid[ti];
+            }
+        }
+
         self.world.step();
         self.steps += 1;
         #[cfg(test)]
@@ -858,7 +1048,41 @@ impl Simulator {
         let pos_new = self.hull_kinematics().0;
         let (sn, cn) = new_angle.sin_cos();
         let d = &self.d;
-        if d.model == ShearModel::Displacement {
+        if d.moving {
+            for (ti, track) in self.tracks.iter_mut().enumerate() {
+                let vt = belt_mid[ti];
+                // Each shoe carries its own contact history: its shear state is loaded by its
+                // own slip over the step, at its mid-step position.
+                let moved = -vt * dt;
+                for k in 0..n {
+                    let x = track.x[k] + 0.5 * moved;
+                    let slip = [
+                        (u_new - omega_new * track.y - vt) * dt,
+                        (v_new + omega_new * x) * dt,
+                    ];
+                    match d.model {
+                        ShearModel::Displacement => {
+                            track.j[k][0] += slip[0];
+                            track.j[k][1] += slip[1];
+                        }
+                        ShearModel::SlidingVelocity => {
+                            let here = track.shear[k].rotated(sr, cr);
+                            let tau_max =
+                                d.strength(x, track.y, track.pressure[k], pos_new, sn, cn);
+                            track.shear[k] = d.shear_response(here, slip, tau_max);
+                        }
+                    }
+                }
+                track.offset += moved;
+                let ground = u_new - omega_new * track.y;
+                track.slip = if vt.abs() > 1e-9 {
+                    1.0 - ground / vt
+                } else {
+                    0.0
+                };
+            }
+            self.recycle_shoes();
+        } else if d.model == ShearModel::Displacement {
             for track in &mut self.tracks {
                 let vt = track.belt_speed;
                 // Advection with the belt, dj/dt = slip − V ∂j/∂x, with the upwind
@@ -932,6 +1156,28 @@ impl Simulator {
             }
         }
 
+        // Terrain memory: the trailing station (the rear one while the track moves forwards
+        // over the ground) leaves its pressure on the cells across its width, a cell and a
+        // half behind the contact's trailing edge so that no station of this pass reads it.
+        if let Some(mem) = &mut self.memory {
+            let d = &self.d;
+            let across = (d.shoe_width / mem.cell).ceil().max(1.0) as usize + 1;
+            let behind = d.half_length + MEMORY_CLEARANCE_CELLS * mem.cell;
+            for track in &self.tracks {
+                let ground = u_new - omega_new * track.y;
+                let (k, x) = if ground >= 0.0 {
+                    (n - 1, -behind)
+                } else {
+                    (0, behind)
+                };
+                for m in 0..across {
+                    let dy = d.shoe_width * (m as f64 / (across - 1) as f64 - 0.5);
+                    let w = to_world(cn, sn, [x, track.y + dy]);
+                    mem.load([pos_new[0] + w[0], pos_new[1] + w[1]], track.pressure[k]);
+                }
+            }
+        }
+
         // Work over the step with mid-step velocities (exact for the leapfrog kinetic energy).
         let vm = [0.5 * (vel[0] + vel_new[0]), 0.5 * (vel[1] + vel_new[1])];
         let om = 0.5 * (omega + omega_new);
@@ -942,7 +1188,7 @@ impl Simulator {
         for (ti, track) in self.tracks.iter().enumerate() {
             for k in 0..n {
                 let f = track.force[k];
-                soil_vehicle += f[0] * (um - om * track.y) + f[1] * (vbm + om * d.station_x[k]);
+                soil_vehicle += f[0] * (um - om * track.y) + f[1] * (vbm + om * track.x[k]);
             }
             soil_belt -= track.traction * belt_mid[ti];
         }
@@ -950,6 +1196,13 @@ impl Simulator {
         self.energy.drag += (drag[0] * vm[0] + drag[1] * vm[1] + yaw_drag * om) * dt;
         self.energy.current += (current[0] * vm[0] + current[1] * vm[1]) * dt;
         self.energy.gravity += (gravity[0] * vm[0] + gravity[1] * vm[1]) * dt;
+        for (ti, f) in return_runs.iter().enumerate() {
+            // At the track's line: the hull point's velocity there.
+            let (x, y) = (self.tracks[ti].offset, self.tracks[ti].y);
+            let w = to_world(c, s, [x, y]);
+            let pv = [vm[0] - om * w[1], vm[1] + om * w[0]];
+            self.energy.return_runs += (f[0] * pv[0] + f[1] * pv[1]) * dt;
+        }
 
         let st = self.state();
         let speed = (st.vx.0 * st.vx.0 + st.vy.0 * st.vy.0).sqrt();
@@ -960,6 +1213,100 @@ impl Simulator {
             });
         }
         Ok([self.tracks[0].drive, self.tracks[1].drive])
+    }
+
+    /// Recycles the shoes of moving tracks: when the belt has carried its shoes half a
+    /// spacing past their stations, the shoe leaving the contact at one end re-enters at the
+    /// other with no shear history. The shoes are identical and evenly spaced, so this is the
+    /// belt body moved back by one spacing and the shoes' states shifted by one place.
+    fn recycle_shoes(&mut self) {
+        let d = &self.d;
+        let half = 0.5 * d.spacing;
+        for (ti, track) in self.tracks.iter_mut().enumerate() {
+            let mut shift = 0.0;
+            while track.offset + shift < -half {
+                shift += d.spacing;
+                track.shear.rotate_right(1);
+                track.shear[0] = Shear::default();
+                track.j.rotate_right(1);
+                track.j[0] = [0.0; 2];
+            }
+            while track.offset + shift >= half {
+                shift -= d.spacing;
+                track.shear.rotate_left(1);
+                track.shear[d.n - 1] = Shear::default();
+                track.j.rotate_left(1);
+                track.j[d.n - 1] = [0.0; 2];
+            }
+            track.offset += shift;
+            for (x, x0) in track.x.iter_mut().zip(&d.station_x) {
+                *x = x0 + track.offset;
+            }
+            if shift != 0.0
+                && let Some(&belt) = self.belts.get(ti)
+                && let Some(link) = self.world.multibody_joints.rigid_body_link(belt).copied()
+                && let Some(mb) = self
+                    .world
+                    .multibody_joints
+                    .get_multibody_mut(link.multibody)
+            {
+                if let Some(l) = mb.link_mut(link.id) {
+                    l.joint.apply_displacement(&[shift]);
+                }
+                mb.forward_kinematics(&self.world.bodies, false);
+                mb.update_rigid_bodies(&mut self.world.bodies, false);
+            }
+        }
+    }
+
+    /// The belt offsets of moving tracks and the belt bodies' joint coordinates \[m\], for
+    /// tests: (offset, coordinate) per track.
+    #[cfg(test)]
+    pub(crate) fn belt_offsets(&self) -> Vec<(f64, f64)> {
+        self.belts
+            .iter()
+            .zip(&self.tracks)
+            .filter_map(|(&belt, track)| {
+                let link = self.world.multibody_joints.rigid_body_link(belt)?;
+                let mb = self.world.multibody_joints.get_multibody(link.multibody)?;
+                Some((track.offset, mb.link(link.id)?.joint().coords()[0]))
+            })
+            .collect()
+    }
+
+    /// Body-frame x of every shoe body \[m\], as rapier places it, and as the force field
+    /// takes it, for tests.
+    #[cfg(test)]
+    pub(crate) fn shoe_positions(&self) -> Vec<(f64, f64)> {
+        let hull = self.world.bodies[self.hull].position();
+        let n = self.d.n;
+        self.shoes
+            .iter()
+            .enumerate()
+            .map(|(i, h)| {
+                let p = hull.inverse_transform_point(self.world.bodies[*h].translation());
+                (p.x, self.tracks[i / n].x[i % n])
+            })
+            .collect()
+    }
+
+    /// Per shoe of both tracks (left first, front to rear): its body-frame x \[m\], the
+    /// displacement model's j \[m\] and the sliding-velocity model's slip path \[m\], for
+    /// tests.
+    #[cfg(test)]
+    pub(crate) fn shoe_histories(&self) -> Vec<(f64, [f64; 2], f64)> {
+        self.tracks
+            .iter()
+            .flat_map(|t| (0..self.d.n).map(move |k| (t.x[k], t.j[k], t.shear[k].path)))
+            .collect()
+    }
+
+    /// Compaction resistance of each track in the last step \[N\] (terrain memory).
+    #[cfg(test)]
+    pub(crate) fn compactions(&self) -> [f64; 2] {
+        self.tracks
+            .each_ref()
+            .map(|t| (0..self.d.n).map(|k| self.d.station_compaction(t, k)).sum())
     }
 
     /// Holds the belt speeds (None = driven), for test rigs.

@@ -127,9 +127,15 @@ fn static_sinkage_and_normal_loads_balance_the_submerged_weight() {
 /// Steady thrust of both tracks at slip `i` on a rig holding the belt speed and the
 /// vehicle's forward speed u = V(1 − i).
 fn rig_thrust(shoes: usize, i: f64) -> f64 {
-    const BELT_MPS: f64 = 0.5;
     let mut c = quiet();
     c.tracks.shoes_per_track = shoes;
+    rig_thrust_of(c, i)
+}
+
+/// Total traction \[N\] of both tracks of `c` (drag off) with the belts held at 0.5 m/s and
+/// the hull at V(1 − i), after 12 s.
+fn rig_thrust_of(mut c: SimConfig, i: f64) -> f64 {
+    const BELT_MPS: f64 = 0.5;
     c.water.drag_coefficient = 0.0;
     let mut sim = Simulator::new(&c).expect("sim");
     sim.set_belt_modes(BeltMode::Held(BELT_MPS), BeltMode::Held(BELT_MPS));
@@ -1181,4 +1187,281 @@ fn prototype_is_in_air_by_default_with_an_underwater_variant() {
     assert_eq!(wet.soil, SoilParameters::seed());
     assert!(rel_err(wet.vehicle.submerged_weight_n, 61.3125) < 1e-12);
     assert!(wet.water.drag_constant() > 0.0 && wet.water.current_force_n > 0.0);
+}
+
+// Moving track shoes (issue 14, `tracks.shoes = "moving"`).
+
+/// `config` with the shoes riding on their belts (`ShoeMotion::Moving`).
+fn moving(mut config: SimConfig) -> SimConfig {
+    config.tracks.shoes = ShoeMotion::Moving;
+    config
+}
+
+/// Moving shoes: rapier places every shoe body where the force field takes it, the belt
+/// body's joint coordinate is the belt's offset, which stays within half a spacing of the
+/// stations (the shoes are recycled from the rear to the front), and on a straight run at
+/// slip i each shoe's shear displacement is its own contact history from the entry edge,
+/// j = i·(l/2 − x) (Wong), to within the one step's travel by which a recycled shoe may
+/// enter behind the edge: both for the displacement model's j and the sliding-velocity
+/// model's slip path.
+#[test]
+fn moving_shoes_ride_on_the_belt_and_carry_their_own_contact_history() {
+    /// Agreement of rapier's shoe positions with the force field's \[m\].
+    const POSITION_TOL_M: f64 = 1e-9;
+    let (belt, i) = (0.5, 0.1);
+    for base in [displacement(moving(quiet())), moving(quiet())] {
+        let mut c = base.clone();
+        c.water.drag_coefficient = 0.0;
+        let mut sim = Simulator::new(&c).expect("sim");
+        sim.set_belt_modes(BeltMode::Held(belt), BeltMode::Held(belt));
+        sim.hold_body_velocity(belt * (1.0 - i), 0.0, 0.0);
+        let spacing = c.tracks.contact_length_m / c.tracks.shoes_per_track as f64;
+        let steps = (6.0 / sim.dt().0) as usize;
+        for step in 0..steps {
+            sim.step(idle()).expect("step");
+            if step % 37 == 0 {
+                for (rapier, field) in sim.shoe_positions() {
+                    assert!(
+                        (rapier - field).abs() < POSITION_TOL_M,
+                        "step {step}: rapier x {rapier} m, force field x {field} m"
+                    );
+                }
+                for (offset, coord) in sim.belt_offsets() {
+                    assert!(
+                        (offset - coord).abs() < POSITION_TOL_M,
+                        "{offset} vs {coord}"
+                    );
+                    assert!(offset.abs() <= 0.5 * spacing, "offset {offset} m");
+                }
+            }
+        }
+        let half = 0.5 * c.tracks.contact_length_m;
+        let tol = i * belt * sim.dt().0 + 1e-9;
+        for (x, j, path) in sim.shoe_histories() {
+            let want = i * (half - x);
+            let got = match c.soil.shear_model {
+                ShearModel::Displacement => {
+                    assert!(j[1].abs() < 1e-12, "no lateral slip: {j:?}");
+                    -j[0]
+                }
+                ShearModel::SlidingVelocity => path,
+            };
+            assert!(
+                (got - want).abs() < tol,
+                "{:?}: x {x} m: j {got} m vs i(l/2 − x) = {want} m",
+                c.soil.shear_model
+            );
+        }
+    }
+}
+
+/// Moving shoes meet Wong's thrust–slip curve within 2 % with 24 shoes per track.
+#[test]
+fn moving_shoes_thrust_versus_slip_matches_wong_within_two_percent() {
+    let soil = SoilParameters::seed();
+    for i in [0.001, 0.0025, 0.005, 0.01, 0.02, 0.05, 0.1, 0.2, 0.5, 1.0] {
+        let want = soil.wong_thrust(1.2, 490.5, 2.0, i);
+        let got = rig_thrust_of(moving(quiet()), i);
+        eprintln!("moving shoes, i = {i}: {got:.1} N vs Wong {want:.1} N");
+        assert!(
+            rel_err(got, want) < THEORY_REL_TOL,
+            "i = {i}: sim {got:.1} N, Wong {want:.1} N"
+        );
+    }
+}
+
+/// Moving shoes, issue 14's validations 1 and 2: the pivot turn's soil moment within 25 %
+/// of Wong's M_r, and steady turns at three belt-speed ratios against the independent
+/// steady-turn solver, the radius within 15 % and the sideslip within 20 %, with the
+/// default 24 shoes (no advection smears the shoes' histories).
+#[test]
+fn moving_shoes_pivot_and_steady_turns_match_wong() {
+    const PIVOT_REL_TOL: f64 = 0.25;
+    const TURN_REL_TOL: f64 = 0.15;
+    /// The sideslip (2–8 mrad, a small difference of lateral forces) of the 0.2/0.4 m/s turn
+    /// is 17 % below the solver's with unloading (1.99 vs 2.40 mrad; 0.3 and 0.1 inner:
+    /// −3 %, +10 %), and it has converged in the shoe count (2.04 mrad with 48 and 96
+    /// shoes), so the gap is between the models, not the discretisation; the welded model
+    /// gives 2.18 mrad with 64 shoes. Not explained yet (turning the stresses with the hull
+    /// or not moves it by 0.03 mrad).
+    const SIDESLIP_REL_TOL: f64 = 0.20;
+    let c = moving(quiet());
+    let m_r = wong_turning_moment(&c);
+    let v = 50f64.to_radians() * c.tracks.sprocket_radius_m;
+    let [fl, fr, omega] = held_means(&c, speeds(-v, v), 20.0, 30.0);
+    let yaw_drag = c.water.yaw_drag_nms2 * omega.abs() * omega;
+    let moment = (fr - fl) * 0.5 * c.tracks.centre_distance_m - yaw_drag;
+    eprintln!("moving shoes, pivot: soil moment {moment} N·m (ω {omega} rad/s), Wong {m_r}");
+    assert!(
+        omega > 0.0 && rel_err(moment, m_r) < PIVOT_REL_TOL,
+        "{moment} vs {m_r}"
+    );
+
+    let mut strong = c.clone();
+    strong.drive.servo_max_torque_nm = 1e5;
+    strong.motor.rated_power_w = 1e6;
+    let outer = 0.4;
+    let mut fails = Vec::new();
+    for inner in [0.3, 0.2, 0.1] {
+        let classic = turn_problem(&strong, [inner, outer]);
+        let want = classic.solve().expect("solver converges");
+        let hyst = crate::steady_turn::TurnProblem {
+            unloading_ratio: Some(strong.soil.shear_unloading_ratio),
+            ..classic
+        }
+        .solve()
+        .expect("solver converges");
+        let [u, v, omega] = servo_turn(&strong, inner, outer);
+        let (r, beta) = (u / omega, v.atan2(u));
+        eprintln!(
+            "moving shoes, turn {inner}/{outer} m/s: R {r:.4} m (Wong {:.4}), sideslip \
+             {beta:.5} rad (with unloading {:.5})",
+            want.radius(),
+            hyst.sideslip()
+        );
+        if rel_err(r, want.radius()) > TURN_REL_TOL
+            || rel_err(beta, hyst.sideslip()) > SIDESLIP_REL_TOL
+        {
+            fails.push((inner, r, beta, want.radius(), hyst.sideslip()));
+        }
+    }
+    assert!(fails.is_empty(), "{fails:?}");
+}
+
+/// Moving shoes, issue 14's validations 3 and 5: the parked vehicle settles under the
+/// current (position std over 30–60 s below 1 mm), the start-up rocking of `constant` has
+/// decayed by 8 s (vx std over 8–15 s below 0.01 m/s), and driving up a 10° slope costs
+/// W sin α (85.2 N) more track force within 30 %.
+#[test]
+fn moving_shoes_settle_decay_and_climb_as_the_welded_ones() {
+    const PARKED_STD_MAX_M: f64 = 1e-3;
+    const START_UP_STD_MAX_MPS: f64 = 0.01;
+    const SLOPE_REL_TOL: f64 = 0.30;
+    let s = Scenario::named("constant").expect("constant");
+    let c = moving(s.config.clone());
+    let parked = run(&c, "0", "0", 60.0);
+    let (pos, _) = sway(&parked, 30.0, 60.0);
+    let traj = simulate(&c, &s.left, &s.right, Seconds(15.0), &mut |_| {}).expect("run");
+    let (_, vx) = sway(&traj, 8.0, 15.0);
+    eprintln!("moving shoes: parked position std {pos} m; start-up vx std {vx} m/s");
+    assert!(pos < PARKED_STD_MAX_M, "parked: position std {pos} m");
+    assert!(vx < START_UP_STD_MAX_MPS, "start-up: vx std {vx} m/s");
+
+    let flat = moving(quiet());
+    let mut up = flat.clone();
+    up.terrain.slope_deg = 10.0;
+    let v = 0.2;
+    let total = |c: &SimConfig| {
+        let [fl, fr, _] = held_means(c, speeds(v, v), 20.0, 30.0);
+        fl + fr
+    };
+    let want = up.vehicle.submerged_weight_n * 10f64.to_radians().sin();
+    let extra = total(&up) - total(&flat);
+    eprintln!("moving shoes, slope: extra force {extra} N vs W sin 10° = {want} N");
+    assert!(
+        rel_err(extra, want) < SLOPE_REL_TOL,
+        "extra {extra} N vs {want} N"
+    );
+}
+
+/// Moving shoes, energy: over 30 s of `constant` read as forces, ΔKE = drive − internal −
+/// soil + drag + current within 1 % of the drive work.
+#[test]
+fn moving_shoes_energy_balances_within_one_percent() {
+    let s = Scenario::named("constant").expect("constant");
+    let c = moving(force_reading(s.config.clone()));
+    let p = program(&c, &s);
+    let mut sim = Simulator::new(&c).expect("sim");
+    let e0 = sim.kinetic_energy();
+    while sim.time().0 < 30.0 {
+        sim.step(p.command(sim.time())).expect("step");
+    }
+    let e = sim.energy();
+    let ke = sim.kinetic_energy() - e0;
+    let budget = e.drive - e.internal - e.soil + e.drag + e.current + e.return_runs;
+    eprintln!("moving shoes: ΔKE {ke} J vs budget {budget} J ({e:?})");
+    assert!(e.drive > 100.0, "{e:?}");
+    assert!(
+        (ke - budget).abs() < ENERGY_REL_TOL * e.drive,
+        "ΔKE {ke} vs budget {budget}: {e:?}"
+    );
+}
+
+/// Moving shoes, issue 14's validation 4: the 60 s end points of `constant` at dt = 5, 2.5
+/// and 1 ms approach each other (the 2.5–1 ms gap no larger than the 5–2.5 ms one, and
+/// below 20 mm).
+#[test]
+fn moving_shoes_end_points_converge_as_the_step_shrinks() {
+    const CONVERGED_GAP_M: f64 = 0.02;
+    let s = Scenario::named("constant").expect("constant");
+    let end = |dt_ms: f64| {
+        let mut c = moving(s.config.clone());
+        c.integration.dt_ms = dt_ms;
+        let t = simulate(&c, &s.left, &s.right, Seconds(60.0), &mut |_| {}).expect("run");
+        t.samples.last().expect("samples").state
+    };
+    let gap = |a: &dslv_types::VehicleState, b: &dslv_types::VehicleState| {
+        (a.x.0 - b.x.0).hypot(a.y.0 - b.y.0)
+    };
+    let (a, b, c) = (end(5.0), end(2.5), end(1.0));
+    let (coarse, fine) = (gap(&a, &b), gap(&b, &c));
+    eprintln!("moving shoes, 60 s end point: 5–2.5 ms gap {coarse} m, 2.5–1 ms gap {fine} m");
+    assert!(
+        fine <= coarse && fine < CONVERGED_GAP_M,
+        "gaps 5–2.5 ms {coarse} m, 2.5–1 ms {fine} m"
+    );
+}
+
+/// Terrain memory (`terrain.memory_cell_m`): the 2:1 prototype in air (sinkage 0.405 mm)
+/// drives 3 m forwards over virgin soil, where each track's compaction resistance is
+/// Bekker's R_c = b k z0^(n+1)/(n+1), then 2 m back over its own rut, which rebounded to
+/// z0(1 − r_s) and reloads along RecurDyn's unloading–reloading line: ½ b p r_s z0, the
+/// fraction ½ r_s (n + 1) = 4.25 % of the first pass's (r_s = `soil.sinkage_ratio` 0.05,
+/// n = 0.7). Without memory the second pass costs what the first did.
+#[test]
+fn terrain_memory_makes_a_second_pass_over_the_rut_reload_disturbed_soil() {
+    /// Agreement with the closed forms (the stations sample the cells exactly once the
+    /// whole track is on virgin soil or on the rut).
+    const MEMORY_REL_TOL: f64 = 1e-9;
+    let mut c = SimConfig::prototype();
+    c.terrain.memory_cell_m = 0.05;
+    let t = &c.tracks;
+    let p = c.vehicle.submerged_weight_n / (2.0 * t.shoe_width_m * t.contact_length_m);
+    let z0 = c.soil.sinkage(p, t.shoe_width_m);
+    let first = c.soil.compaction_resistance(p, t.shoe_width_m);
+    let second = 0.5 * t.shoe_width_m * p * c.soil.sinkage_ratio * z0;
+    assert!(rel_err(second / first, 0.5 * 0.05 * 1.7) < 1e-9);
+    let pass = |c: &SimConfig| {
+        let speed = 0.3;
+        let mut sim = Simulator::new(c).expect("sim");
+        sim.set_belt_modes(BeltMode::Held(speed), BeltMode::Held(speed));
+        sim.hold_body_velocity(speed, 0.0, 0.0);
+        while sim.time().0 < 10.0 {
+            sim.step(idle()).expect("step");
+        }
+        let out = (sim.compactions(), sim.tracks().left.sinkage.0);
+        sim.set_belt_modes(BeltMode::Held(-speed), BeltMode::Held(-speed));
+        sim.hold_body_velocity(-speed, 0.0, 0.0);
+        while sim.time().0 < 10.0 + 2.0 / speed {
+            sim.step(idle()).expect("step");
+        }
+        (out, (sim.compactions(), sim.tracks().left.sinkage.0))
+    };
+    let ((out, z_out), (back, z_back)) = pass(&c);
+    eprintln!(
+        "terrain memory: compaction per track {out:?} N forwards (Bekker {first} N), {back:?} N \
+         back over the rut (reloading {second} N); sinkage {z_out} / {z_back} m (z0 {z0})"
+    );
+    for (got, want) in [
+        (out[0], first),
+        (out[1], first),
+        (back[0], second),
+        (back[1], second),
+    ] {
+        assert!(rel_err(got, want) < MEMORY_REL_TOL, "{got} N vs {want} N");
+    }
+    assert!(rel_err(z_out, z0) < MEMORY_REL_TOL && rel_err(z_back, z0) < MEMORY_REL_TOL);
+    c.terrain.memory_cell_m = 0.0;
+    let ((out, _), (back, _)) = pass(&c);
+    assert!(rel_err(out[0], first) < MEMORY_REL_TOL && rel_err(back[0], first) < MEMORY_REL_TOL);
 }
