@@ -179,6 +179,18 @@ pub struct SoilParameters {
     pub strength_variation: f64,
     /// Cell size of the strength variation field \[m\]. Default 0.5.
     pub variation_cell_m: f64,
+    /// Whether a shoe sliding sideways also pushes a soil wedge with its side face:
+    /// Wong's bulldozing resistance from the sinkage (see
+    /// [`SoilParameters::bulldozing_resistance`]) on each shoe's share l/N of the track's
+    /// side, against its sideways sliding and added to the shear; capped so that it can
+    /// stop the sliding but never reverse it. Default false (the datasets made before it
+    /// are unchanged).
+    pub bulldozing: bool,
+    /// Unit weight γ_s of the soil in place \[N/m³\] (submerged, γ_sat − γ_water, under
+    /// water), for the bulldozing resistance. Defaults: 8000 for the seed soil and 4000
+    /// for the deep-sea clay (submerged), 15000 for the sandy loam (in air): typical
+    /// values, not from the seed.
+    pub unit_weight_n_m3: f64,
 }
 
 impl Default for SoilParameters {
@@ -208,6 +220,8 @@ impl SoilParameters {
             shear_model: ShearModel::SlidingVelocity,
             strength_variation: 0.0,
             variation_cell_m: 0.5,
+            bulldozing: false,
+            unit_weight_n_m3: 8000.0,
         }
     }
 
@@ -233,6 +247,8 @@ impl SoilParameters {
             shear_model: ShearModel::SlidingVelocity,
             strength_variation: 0.0,
             variation_cell_m: 0.5,
+            bulldozing: false,
+            unit_weight_n_m3: 4000.0,
         }
     }
 
@@ -249,6 +265,7 @@ impl SoilParameters {
                 .into(),
             k_c: 5.27e3,
             k_phi: 1515.04e3,
+            unit_weight_n_m3: 15000.0,
             ..Self::seed()
         }
     }
@@ -284,6 +301,37 @@ impl SoilParameters {
     pub fn compaction_resistance(&self, p: f64, b: f64) -> f64 {
         let z0 = self.sinkage(p, b);
         b * self.bekker_modulus(b) * z0.powf(self.n + 1.0) / (self.n + 1.0)
+    }
+
+    /// Terzaghi's bearing capacity factors (N_c, N_q, N_γ) at the friction angle: N_q =
+    /// e^(π tan φ) tan²(45° + φ/2) (Prandtl–Reissner), N_c = (N_q − 1) cot φ (π + 2 at
+    /// φ = 0), N_γ = 2(N_q + 1) tan φ (Vesić).
+    pub fn bearing_capacity_factors(&self) -> (f64, f64, f64) {
+        let phi = self.friction_angle_deg.to_radians();
+        let t = phi.tan();
+        let n_q = (std::f64::consts::PI * t).exp()
+            * (std::f64::consts::FRAC_PI_4 + 0.5 * phi).tan().powi(2);
+        let n_c = if t > 1e-9 {
+            (n_q - 1.0) / t
+        } else {
+            std::f64::consts::PI + 2.0
+        };
+        (n_c, n_q, 2.0 * (n_q + 1.0) * t)
+    }
+
+    /// Wong's bulldozing resistance per unit length of a face pushing soil at sinkage `z`
+    /// \[m\]: 0.67 c z K_pc + 0.5 z² γ_s K_pγ \[N/m\], with K_pc = (N_c − tan φ) cos² φ and
+    /// K_pγ = (2N_γ/tan φ + 1) cos² φ (J. Y. Wong, Theory of Ground Vehicles, ch. 2;
+    /// with Vesić's N_γ the ratio N_γ/tan φ is 2(N_q + 1), finite at φ = 0).
+    pub fn bulldozing_resistance(&self, z: f64) -> f64 {
+        let phi = self.friction_angle_deg.to_radians();
+        let (n_c, n_q, _) = self.bearing_capacity_factors();
+        let t = phi.tan();
+        let cos2 = phi.cos().powi(2);
+        let k_pc = (n_c - t) * cos2;
+        let k_pg = (4.0 * (n_q + 1.0) + 1.0) * cos2;
+        let z = z.max(0.0);
+        0.67 * self.cohesion_pa * z * k_pc + 0.5 * z * z * self.unit_weight_n_m3 * k_pg
     }
 
     /// Wong's thrust of a uniformly loaded track at slip `i` (0..=1]:
@@ -747,6 +795,7 @@ impl SimConfig {
         )?;
         positive("soil.shear_modulus_m", s.shear_modulus_m)?;
         non_negative("soil.sinkage_ratio", s.sinkage_ratio)?;
+        non_negative("soil.unit_weight_n_m3", s.unit_weight_n_m3)?;
         check(
             "soil.shear_unloading_ratio",
             s.shear_unloading_ratio,
@@ -1061,6 +1110,25 @@ mod tests {
             );
         }
         let e = SimConfig::from_toml("[tracks]\nshoes = \"sliding\"\n").expect_err("unknown");
+        assert!(matches!(e, SimError::Toml { .. }), "{e}");
+    }
+
+    #[test]
+    fn bulldozing_unit_weight_out_of_range_is_a_typed_error() {
+        for bad in [-1.0, f64::NAN, f64::INFINITY] {
+            let mut c = SimConfig::default();
+            c.soil.unit_weight_n_m3 = bad;
+            let e = c.validate().expect_err("bad unit weight");
+            assert!(
+                matches!(&e, SimError::InvalidConfig { field, expected, .. }
+                    if *field == "soil.unit_weight_n_m3" && expected.contains(">= 0")),
+                "{bad}: {e}"
+            );
+        }
+        let c = SimConfig::from_toml("[soil]\nbulldozing = true\nunit_weight_n_m3 = 0.0\n")
+            .expect("parse");
+        assert!(c.soil.bulldozing && c.validate().is_ok());
+        let e = SimConfig::from_toml("[soil]\nbulldozing = 1\n").expect_err("not a bool");
         assert!(matches!(e, SimError::Toml { .. }), "{e}");
     }
 

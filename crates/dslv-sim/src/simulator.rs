@@ -65,6 +65,9 @@ struct Kinematics {
     /// Body-frame surge and sway speeds at the step's start \[m/s\].
     u: f64,
     v: f64,
+    /// Body-frame sway speed at the last half step \[m/s\] (what this step's impulses
+    /// change).
+    v_half: f64,
 }
 
 /// Work done over the run \[J\], for the energy balance.
@@ -182,6 +185,10 @@ struct Track {
     pressure: Vec<f64>,
     /// Compaction resistance on each station in the last step \[N\] (terrain memory).
     compaction: Vec<f64>,
+    /// Bulldozing resistance of each station's share of the side face, l/N times Wong's
+    /// resistance per unit length at the station's sinkage \[N\] (`soil.bulldozing`; kept
+    /// at the static value on the flat without terrain memory).
+    bulldoze: Vec<f64>,
     /// Mean sinkage of the stations in the last step \[m\] (the static sinkage without
     /// terrain memory).
     sinkage: f64,
@@ -214,6 +221,12 @@ struct Derived {
     run_mass: f64,
     lateral_factor: f64,
     compaction_per_station: f64,
+    /// Whether a shoe sliding sideways pushes a soil wedge (`soil.bulldozing`).
+    bulldozing: bool,
+    /// The inverse of the vehicle's total mass \[1/kg\] and yaw inertia \[1/(kg·m²)\], for
+    /// the cap on the bulldozing impulse.
+    inv_mass: f64,
+    inv_inertia: f64,
     belt_mass: f64,
     sprocket_radius: f64,
     servo_max_force: f64,
@@ -348,6 +361,9 @@ impl Derived {
             run_mass: n as f64 * t.shoe_mass_kg * (1.0 + BELT_BODY_MASS_SHARE / n as f64),
             lateral_factor: t.lateral_shear_factor,
             compaction_per_station: compaction_track / n as f64,
+            bulldozing: s.bulldozing,
+            inv_mass: 1.0 / (cfg.vehicle.mass_kg + cfg.vehicle.added_mass_kg),
+            inv_inertia: 1.0 / (cfg.vehicle.yaw_inertia_kgm2 + cfg.vehicle.added_yaw_inertia_kgm2),
             belt_mass: t.belt_mass_kg,
             sprocket_radius: t.sprocket_radius_m,
             servo_max_force: cfg.drive.servo_max_torque_nm / t.sprocket_radius_m,
@@ -386,7 +402,8 @@ impl Derived {
 
     /// Body-frame soil force \[N\] on station `k` of `track`: the shear (the lateral
     /// component scaled by `tracks.lateral_shear_factor`) plus compaction resistance against
-    /// the station's ground motion. Under `ShearModel::SlidingVelocity` the shear is the
+    /// the station's ground motion, plus with `soil.bulldozing` the bulldozing resistance
+    /// against its sideways sliding. Under `ShearModel::SlidingVelocity` the shear is the
     /// stress the station's belt element carries over its area; under
     /// `ShearModel::Displacement` Janosi–Hanamoto on the belt-carried j, against j.
     fn soil_force(&self, track: &Track, k: usize, kin: &Kinematics) -> [f64; 2] {
@@ -423,7 +440,34 @@ impl Derived {
             f[0] -= rc * gx / gm;
             f[1] -= rc * gy / gm;
         }
+        // Bulldozing: sliding sideways, the station's share l/N of the track's side face
+        // pushes a soil wedge as deep as the sinkage (Wong), against the sideways motion.
+        // A Coulomb-type force: it acts against the sliding at the last half step (the
+        // velocity this step's impulse changes), capped at the impulse that would stop that
+        // sliding in one step with the station's share 1/(2N) of the vehicle's effective
+        // mass there, 1/(1/M + x²/I): all 2N stations together can then at most stop the
+        // hull's sway and yaw, never reverse them (`Derived::bulldozing_cap`).
+        if self.bulldozing {
+            let slide = kin.v_half + kin.omega * x;
+            let cap = self.bulldozing_cap(x, slide);
+            f[1] -= (track.bulldoze[k] * smooth_sign(slide)).clamp(-cap, cap);
+        }
         f
+    }
+
+    /// The largest bulldozing force \[N\] a station at body-frame x \[m\] sliding sideways
+    /// at `gy` \[m/s\] may take in one step: |gy|/(2N dt (1/M + x²/I)). Each station's
+    /// impulse then removes at most 1/(2N) of the sliding from the hull's (v, ω) in the
+    /// kinetic-energy norm (a rank-one map of norm 1/(2N)), so the 2N of them together
+    /// remove at most all of it.
+    fn bulldozing_cap(&self, x: f64, gy: f64) -> f64 {
+        gy.abs() / (2.0 * self.n as f64 * self.dt * (self.inv_mass + x * x * self.inv_inertia))
+    }
+
+    /// Bulldozing resistance \[N\] of a station's share l/N of the side face at sinkage
+    /// `z` \[m\].
+    fn station_bulldozing(&self, z: f64) -> f64 {
+        self.spacing * self.soil.bulldozing_resistance(z)
     }
 
     /// Compaction resistance on station `k` of `track` \[N\]: its share of the track's
@@ -672,6 +716,14 @@ impl Simulator {
             x: d.station_x.clone(),
             offset: 0.0,
             compaction: vec![d.compaction_per_station; d.n],
+            bulldoze: vec![
+                if d.bulldozing {
+                    d.station_bulldozing(d.sinkage)
+                } else {
+                    0.0
+                };
+                d.n
+            ],
             sinkage: d.sinkage,
             force: vec![[0.0; 2]; d.n],
             pressure: vec![d.pressure; d.n],
@@ -836,6 +888,7 @@ impl Simulator {
         let omega_n = 1.5 * omega - 0.5 * self.prev_omega;
         let u = c * vel_n[0] + s * vel_n[1];
         let v = -s * vel_n[0] + c * vel_n[1];
+        let v_half = -s * vel[0] + c * vel[1];
         Kinematics {
             pos,
             vel,
@@ -847,6 +900,7 @@ impl Simulator {
             omega_n,
             u,
             v,
+            v_half,
         }
     }
 
@@ -866,6 +920,7 @@ impl Simulator {
             omega_n,
             u: _,
             v: _,
+            v_half: _,
         } = kin;
 
         // On a slope the normal load W cos α shifts towards the downhill shoes: the
@@ -889,6 +944,10 @@ impl Simulator {
                 for k in 0..d.n {
                     let share = (1.0 + 12.0 * e[0] * track.x[k] / (l * l)).max(0.0);
                     track.pressure[k] = (load * share / d.n as f64).max(0.0) / d.station_area;
+                    if d.bulldozing {
+                        let z = d.soil.sinkage(track.pressure[k], d.shoe_width);
+                        track.bulldoze[k] = d.station_bulldozing(z);
+                    }
                 }
             }
         }
@@ -904,6 +963,9 @@ impl Simulator {
                     let p_u = mem.pressure([kin.pos[0] + w[0], kin.pos[1] + w[1]]);
                     let (work, z) = d.compaction_work(track.pressure[k], p_u);
                     track.compaction[k] = d.shoe_width * work / d.n as f64;
+                    if d.bulldozing {
+                        track.bulldoze[k] = d.station_bulldozing(z);
+                    }
                     sinkage += z;
                 }
                 track.sinkage = sinkage / d.n as f64;
@@ -1299,6 +1361,14 @@ impl Simulator {
             .iter()
             .flat_map(|t| (0..self.d.n).map(move |k| (t.x[k], t.j[k], t.shear[k].path)))
             .collect()
+    }
+
+    /// Sum of the lateral (body y) soil forces of each track in the last step \[N\].
+    #[cfg(test)]
+    pub(crate) fn lateral_forces(&self) -> [f64; 2] {
+        self.tracks
+            .each_ref()
+            .map(|t| t.force.iter().map(|f| f[1]).sum())
     }
 
     /// Compaction resistance of each track in the last step \[N\] (terrain memory).

@@ -16,7 +16,9 @@
 //!   0 = ΣF_x + D_x + m v Ω,   0 = ΣF_y + D_y − m u Ω,   0 = M_soil − k_ψ|Ω|Ω,
 //!
 //! with the hydrodynamic drag D = −k_d|(u, v)|(u, v) and the yaw drag k_ψ|Ω|Ω. Compaction
-//! resistance (a few mN on the seed soil) is left out.
+//! resistance (a few mN on the seed soil) is left out. Optionally each side face also
+//! resists sliding sideways with Wong's bulldozing resistance R' per unit length (a
+//! constant over the contact, against the sign of the local lateral sliding v + Ωx).
 
 /// One steady-turning problem in SI units.
 #[derive(Clone, Copy, Debug)]
@@ -43,6 +45,10 @@ pub(crate) struct TurnProblem {
     /// once. `Some(r_u)`: the stress of a belt element follows Wong's unloading–reloading
     /// rule of ratio r_u as it travels through the contact (below).
     pub unloading_ratio: Option<f64>,
+    /// Bulldozing resistance of a track's side face per unit length R' \[N/m\] (0: none),
+    /// against the sign of the local lateral sliding, smoothed below 1 mm/s as in the
+    /// simulator.
+    pub bulldozing: f64,
 }
 
 /// A steady turn: body-frame velocity (u, v) \[m/s\] and yaw rate Ω \[rad/s\].
@@ -96,13 +102,24 @@ pub(crate) fn loop_drift(problem: &TurnProblem, force: [f64; 2]) -> Option<[f64;
 const POINTS: usize = 2000;
 
 impl TurnProblem {
-    /// Soil forces (ΣF_x, ΣF_y) \[N\] and moment about the centre \[N·m\] for a trial motion.
-    pub fn soil(&self, u: f64, v: f64, omega: f64) -> [f64; 3] {
+    /// Soil forces (ΣF_x, ΣF_y) \[N\] and moment about the centre \[N·m\] for a trial motion,
+    /// and the part Σ x F_y of the moment that the lateral forces make \[N·m\].
+    pub fn soil(&self, u: f64, v: f64, omega: f64) -> [f64; 4] {
         let p = self.load / (2.0 * self.width * self.length);
         let tau_max = self.cohesion + p * self.tan_phi;
         let dx = self.length / POINTS as f64;
-        let mut out = [0.0; 3];
+        let mut out = [0.0; 4];
         for (belt, y) in self.belts.iter().zip([0.5 * self.tread, -0.5 * self.tread]) {
+            if self.bulldozing > 0.0 {
+                for i in 0..POINTS {
+                    let x = 0.5 * self.length - (i as f64 + 0.5) * dx;
+                    let sy = v + omega * x;
+                    let fy = -self.bulldozing * dx * sy / (sy * sy + 1e-6).sqrt();
+                    out[1] += fy;
+                    out[2] += x * fy;
+                    out[3] += x * fy;
+                }
+            }
             let sx = u - omega * y - belt;
             // Elements enter at the front for a forward belt, at the rear for a reversed one.
             let (start, step) = if *belt >= 0.0 {
@@ -141,6 +158,7 @@ impl TurnProblem {
                 out[0] += f[0];
                 out[1] += f[1];
                 out[2] += x * f[1] - y * f[0];
+                out[3] += x * f[1];
             }
         }
         out
@@ -161,7 +179,7 @@ impl TurnProblem {
         belt: f64,
         y: f64,
         [u, v, omega]: [f64; 3],
-    ) -> [f64; 3] {
+    ) -> [f64; 4] {
         const SUBSTEPS: usize = 4;
         let k = self.shear_modulus;
         let k_u = tau_max / (k * r_u);
@@ -176,12 +194,12 @@ impl TurnProblem {
         let dt = if belt.abs() > 0.0 {
             h / belt.abs()
         } else {
-            return [0.0; 3];
+            return [0.0; 4];
         };
         let (sr, cr) = (-omega * dt).sin_cos();
         let mut tau = [0.0f64; 2];
         let mut path = 0.0;
-        let mut out = [0.0; 3];
+        let mut out = [0.0; 4];
         for i in 0..POINTS * SUBSTEPS {
             let x = start + dir * (i as f64 + 0.5) * h;
             let s = [sx * dt, (v + omega * x) * dt];
@@ -200,6 +218,7 @@ impl TurnProblem {
             out[0] += f[0];
             out[1] += f[1];
             out[2] += x * f[1] - y * f[0];
+            out[3] += x * f[1];
         }
         out
     }
@@ -310,6 +329,7 @@ mod tests {
             belts,
             external: [0.0; 2],
             unloading_ratio: None,
+            bulldozing: 0.0,
         }
     }
 

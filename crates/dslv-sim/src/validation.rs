@@ -287,6 +287,7 @@ fn turn_problem(c: &SimConfig, belts: [f64; 2]) -> crate::steady_turn::TurnProbl
         belts,
         external: [0.0; 2],
         unloading_ratio: None,
+        bulldozing: 0.0,
     }
 }
 
@@ -1464,4 +1465,208 @@ fn terrain_memory_makes_a_second_pass_over_the_rut_reload_disturbed_soil() {
     c.terrain.memory_cell_m = 0.0;
     let ((out, _), (back, _)) = pass(&c);
     assert!(rel_err(out[0], first) < MEMORY_REL_TOL && rel_err(back[0], first) < MEMORY_REL_TOL);
+}
+
+/// Bulldozing (`soil.bulldozing`), the closed form: on the seed soil (c = 1.72 kPa, φ = 29°,
+/// γ_s = 8 kN/m³) at a sinkage of 10 mm Wong's 0.67 c z K_pc + 0.5 z² γ_s K_pγ, worked by
+/// hand with the tabulated bearing capacity factors at 29° (N_c = 27.86, N_q = 16.44, Vesić's
+/// N_γ = 19.34: K_pc = (27.86 − 0.5543) × 0.7650 = 20.888, K_pγ = (2 × 19.34/0.5543 + 1) ×
+/// 0.7650 = 54.144), is 240.71 + 21.66 = 262.37 N/m; it grows as z + z² (zero at z = 0, and
+/// no negative sinkage), and at φ = 0 (a purely cohesive clay) the factors stay finite,
+/// N_c = π + 2, K_pγ = 9.
+#[test]
+fn bulldozing_resistance_matches_wongs_formula_worked_by_hand() {
+    /// The hand computation's rounding of the tabulated factors (4 significant digits).
+    const HAND_REL_TOL: f64 = 1e-4;
+    let seed = SoilParameters::seed();
+    assert_eq!(seed.unit_weight_n_m3, 8000.0);
+    let (n_c, n_q, n_g) = seed.bearing_capacity_factors();
+    // To the table's two decimals.
+    assert!(
+        (n_c - 27.86).abs() < 0.005 && (n_q - 16.44).abs() < 0.005 && (n_g - 19.34).abs() < 0.005,
+        "{n_c} {n_q} {n_g}"
+    );
+    let r = seed.bulldozing_resistance(0.01);
+    eprintln!("bulldozing, seed soil at z = 10 mm: {r} N/m (hand 262.37 N/m)");
+    assert!(rel_err(r, 262.37) < HAND_REL_TOL, "{r} N/m");
+    assert_eq!(seed.bulldozing_resistance(0.0), 0.0);
+    assert_eq!(seed.bulldozing_resistance(-0.01), 0.0);
+    let clay = SoilParameters {
+        friction_angle_deg: 0.0,
+        cohesion_pa: 3000.0,
+        unit_weight_n_m3: 4000.0,
+        ..SoilParameters::deep_sea()
+    };
+    let (n_c, n_q, n_g) = clay.bearing_capacity_factors();
+    assert!(rel_err(n_q, 1.0) < 1e-12 && n_g == 0.0, "{n_q} {n_g}");
+    assert!(rel_err(n_c, std::f64::consts::PI + 2.0) < 1e-12, "{n_c}");
+    let want = 0.67 * 3000.0 * 0.01 * (std::f64::consts::PI + 2.0) + 0.5 * 1e-4 * 4000.0 * 9.0;
+    assert!(rel_err(clay.bulldozing_resistance(0.01), want) < 1e-12);
+    // Near φ = 0 the cotangent form joins the limit.
+    let tiny = SoilParameters {
+        friction_angle_deg: 1e-4,
+        ..clay.clone()
+    };
+    assert!(rel_err(tiny.bulldozing_resistance(0.01), want) < 1e-5);
+}
+
+/// `config` with Wong's bulldozing resistance on.
+fn bulldozing(mut config: SimConfig) -> SimConfig {
+    config.soil.bulldozing = true;
+    config
+}
+
+/// Bulldozing, in the simulator: the 2:1 prototype in air on the sandy loam (sinkage
+/// z0 = 0.405 mm, c = 1.72 kPa, φ = 29°, γ_s = 15 kN/m³) held sliding sideways at 0.1 m/s
+/// with the belts stopped: the bulldozing adds, on each track, l(0.67 c z0 K_pc + 0.5 z0²
+/// γ_s K_pγ) (Wong; 9.8 N) against the sliding, on top of the same shear, for the welded and
+/// the moving shoes and with terrain memory (virgin soil: the same sinkage).
+#[test]
+fn bulldozing_adds_wongs_resistance_against_sideways_sliding() {
+    /// Agreement with the closed form (the smooth sign at 0.1 m/s is taken into account).
+    const BULLDOZING_REL_TOL: f64 = 1e-9;
+    let proto = SimConfig::prototype();
+    let mut memory = proto.clone();
+    memory.terrain.memory_cell_m = 0.05;
+    for base in [proto.clone(), moving(proto), memory] {
+        let t = &base.tracks;
+        let p = base.vehicle.submerged_weight_n / (2.0 * t.shoe_width_m * t.contact_length_m);
+        let z0 = base.soil.sinkage(p, t.shoe_width_m);
+        assert!(rel_err(z0, 0.405e-3) < 2e-3, "{z0}");
+        let v = 0.1;
+        let smooth = v / (v * v + 1e-6f64).sqrt();
+        let want = t.contact_length_m * base.soil.bulldozing_resistance(z0) * smooth;
+        let lateral = |c: &SimConfig| {
+            let mut sim = Simulator::new(c).expect("sim");
+            sim.set_belt_modes(BeltMode::Held(0.0), BeltMode::Held(0.0));
+            sim.hold_body_velocity(0.0, -v, 0.0);
+            while sim.time().0 < 2.0 {
+                sim.step(idle()).expect("step");
+            }
+            sim.lateral_forces()
+        };
+        let (with, without) = (lateral(&bulldozing(base.clone())), lateral(&base));
+        eprintln!(
+            "bulldozing ({:?}, memory {} m): lateral soil force per track {with:?} N with, \
+             {without:?} N without; Wong {want} N per track",
+            base.tracks.shoes, base.terrain.memory_cell_m
+        );
+        for i in 0..2 {
+            let extra = with[i] - without[i];
+            assert!(
+                rel_err(extra, want) < BULLDOZING_REL_TOL,
+                "{extra} N vs {want} N"
+            );
+        }
+    }
+}
+
+/// Bulldozing in a pivot turn (the 2:1 prototype in air, sprockets at ∓50 deg/s): every
+/// contact point slides sideways at about Ωx, so the side faces resist with about
+/// Σ l/N R'|x| = R' l²/2 (R' Wong's resistance per unit length at z0: 4.9 N·m on the soil's
+/// 324 N·m), and the track-force moment (F_right − F_left)·B/2 grows. It grows by less than
+/// R' l²/2: the shear stays at its strength, so the larger longitudinal stress the tracks
+/// need turns it away from the lateral. The extra moment is checked against the
+/// independent steady-turn solver (Wong's analysis with unloading–reloading, with and
+/// without R'), and it must exceed half of R' l²/2. With bulldozing off the default
+/// outputs do not depend on the bulldozing parameters, bit for bit (the off switch skips the
+/// term: the datasets made before it are unchanged).
+#[test]
+fn bulldozing_adds_its_moment_to_a_pivot_turn_and_is_off_by_default() {
+    /// The extra moment against the steady solver's (measured 0.4 % apart; the moments
+    /// themselves agree within 1.5 %).
+    const PIVOT_EXTRA_REL_TOL: f64 = 0.05;
+    let c = SimConfig::prototype();
+    let v = 50f64.to_radians() * c.tracks.sprocket_radius_m;
+    let moment = |c: &SimConfig| {
+        let [fl, fr, omega] = held_means(c, speeds(-v, v), 10.0, 20.0);
+        ((fr - fl) * 0.5 * c.tracks.centre_distance_m, omega)
+    };
+    let ((with, w_with), (without, w_without)) = (moment(&bulldozing(c.clone())), moment(&c));
+    let t = &c.tracks;
+    let p = c.vehicle.submerged_weight_n / (2.0 * t.shoe_width_m * t.contact_length_m);
+    let z0 = c.soil.sinkage(p, t.shoe_width_m);
+    let r = c.soil.bulldozing_resistance(z0);
+    let upper = r * t.contact_length_m.powi(2) / 2.0;
+    let solver = |bulldozing: f64| {
+        let p = crate::steady_turn::TurnProblem {
+            unloading_ratio: Some(c.soil.shear_unloading_ratio),
+            bulldozing,
+            ..turn_problem(&c, [-v, v])
+        };
+        let s = p.solve().expect("steady pivot");
+        // Σ x F_y: the moment the tracks' longitudinal forces balance (no yaw drag in air).
+        (p.soil(s.u, s.v, s.omega)[3], s.omega)
+    };
+    let ((s_with, sw_with), (s_without, sw_without)) = (solver(r), solver(0.0));
+    let (extra, want) = (with - without, s_without - s_with);
+    eprintln!(
+        "bulldozing, prototype pivot: moment {with} N·m (ω {w_with}) with, {without} N·m \
+         (ω {w_without}) without: extra {extra} N·m; solver {s_with} (ω {sw_with}) and \
+         {s_without} N·m (ω {sw_without}): extra {want} N·m; R' l²/2 = {upper} N·m"
+    );
+    assert!(w_with > 0.0 && w_without > 0.0, "{w_with} {w_without}");
+    assert!(
+        extra > 0.5 * upper && extra < upper,
+        "extra {extra} N·m, R' l²/2 {upper}"
+    );
+    assert!(
+        rel_err(extra, want) < PIVOT_EXTRA_REL_TOL,
+        "extra {extra} N·m vs the solver's {want} N·m"
+    );
+
+    // Off by default, in every built-in soil and vehicle.
+    for soil in [
+        SoilParameters::seed(),
+        SoilParameters::deep_sea(),
+        SoilParameters::sandy_loam(),
+    ] {
+        assert!(!soil.bulldozing, "{}", soil.name);
+    }
+    for name in Scenario::NAMES {
+        assert!(
+            !Scenario::named(name).expect(name).config.soil.bulldozing,
+            "{name}"
+        );
+    }
+    // Off, the unit weight (what only the bulldozing reads) changes no output bit.
+    for name in ["constant", "prototype"] {
+        let s = Scenario::named(name).expect(name);
+        let mut other = s.config.clone();
+        other.soil.unit_weight_n_m3 *= 3.0;
+        let run = |c: &SimConfig| {
+            crate::simulate(c, &s.left, &s.right, Seconds(10.0), &mut |_| {}).expect("run")
+        };
+        assert_eq!(run(&s.config).samples, run(&other).samples, "{name}");
+    }
+}
+
+/// Bulldozing never reverses the sliding: on a soil with no shear strength (c = 0, φ = 0)
+/// but a huge unit weight (10⁹ N/m³: Wong's resistance l·0.5 z0² γ_s K_pγ ≈ 10⁵ N per track,
+/// 10⁴ times what stops the hull in one step), the prototype launched sideways at 0.2 m/s
+/// stops without swinging back, and while it slides it decelerates at no more than a
+/// stop within one step; the yaw stays zero (symmetric).
+#[test]
+fn bulldozing_stops_a_sideways_slide_without_reversing_it() {
+    let mut c = bulldozing(SimConfig::prototype());
+    c.soil.cohesion_pa = 0.0;
+    c.soil.friction_angle_deg = 0.0;
+    c.soil.unit_weight_n_m3 = 1e9;
+    let mut sim = Simulator::new(&c).expect("sim");
+    sim.set_belt_modes(BeltMode::Held(0.0), BeltMode::Held(0.0));
+    sim.set_body_velocity(0.0, 0.2, 0.0);
+    let mut last = 0.2;
+    for step in 0..400 {
+        sim.step(idle()).expect("step");
+        let st = sim.state();
+        assert!(
+            st.vy.0 >= -1e-12 && st.vy.0 <= last + 1e-12,
+            "step {step}: vy {} m/s after {last} m/s",
+            st.vy.0
+        );
+        assert!(st.omega.0.abs() < 1e-9, "ω {}", st.omega.0);
+        last = st.vy.0;
+    }
+    eprintln!("bulldozing, sideways launch: vy {last} m/s after 2 s");
+    assert!(last < 1e-3, "still sliding at {last} m/s");
 }
