@@ -1,6 +1,8 @@
-//! Speed of the virtual prototype: one step of the default vehicle (2 × 24 shoes) with
-//! drive forces and with the default speed servos, and whole scenarios. The real-time factor is simulated seconds per wall second; the
-//! `constant` scenario (180 s) should run at least 100× faster than real time on one core.
+//! Speed of the virtual prototype: one step of the default vehicle (2 × 12/24/32 shoes) with
+//! drive forces, and with the default speed servos (welded shoes, moving shoes, terrain
+//! memory, bulldozing), and whole scenarios. The real-time factor is simulated seconds per
+//! wall second; the `constant` scenario (180 s) should run at least 100× faster than real
+//! time on one core.
 
 use std::hint::black_box;
 use std::time::Instant;
@@ -48,6 +50,24 @@ fn one_step(c: &mut Criterion) {
     group.bench_function("2x24_moving_shoes_speed_servo", |b| {
         b.iter(|| sim.step(black_box(speeds)).expect("step"))
     });
+    // The same with terrain memory (`terrain.memory_cell_m`, the 0.1 m cells of
+    // configs/vehicle/terrain_memory.toml) and with bulldozing (`soil.bulldozing`).
+    let mut memory = config.clone();
+    memory.terrain.memory_cell_m = 0.1;
+    let mut bulldozing = config.clone();
+    bulldozing.soil.bulldozing = true;
+    for (name, c) in [
+        ("2x24_terrain_memory_speed_servo", memory),
+        ("2x24_bulldozing_speed_servo", bulldozing),
+    ] {
+        let mut sim = Simulator::new(&c).expect(name);
+        for _ in 0..1000 {
+            sim.step(speeds).expect("warm-up");
+        }
+        group.bench_function(name, |b| {
+            b.iter(|| sim.step(black_box(speeds)).expect("step"))
+        });
+    }
     group.finish();
 }
 
