@@ -134,7 +134,37 @@ impl Shear {
 #[derive(Clone, Debug)]
 struct TerrainMemory {
     cell: f64,
-    loaded: std::collections::HashMap<(i64, i64), f64>,
+    loaded: std::collections::HashMap<(i64, i64), f64, CellHasher>,
+}
+
+/// A fast hasher for the terrain memory's cell keys (two integers; no adversary): a
+/// multiply–rotate mix instead of the default SipHash. The memory is only looked up, never
+/// iterated, so the hasher changes no result.
+#[derive(Clone, Copy, Debug, Default)]
+struct CellHasher(u64);
+
+impl std::hash::BuildHasher for CellHasher {
+    type Hasher = CellHasher;
+    fn build_hasher(&self) -> CellHasher {
+        CellHasher(0)
+    }
+}
+
+impl std::hash::Hasher for CellHasher {
+    fn finish(&self) -> u64 {
+        self.0
+    }
+    fn write(&mut self, bytes: &[u8]) {
+        for &b in bytes {
+            self.write_u64(u64::from(b));
+        }
+    }
+    fn write_i64(&mut self, v: i64) {
+        self.write_u64(v as u64);
+    }
+    fn write_u64(&mut self, v: u64) {
+        self.0 = (self.0.rotate_left(5) ^ v).wrapping_mul(0x517C_C1B7_2722_0A95);
+    }
 }
 
 impl TerrainMemory {
@@ -208,6 +238,8 @@ struct Derived {
     station_area: f64,
     pressure: f64,
     sinkage: f64,
+    /// Bekker's work per unit area of sinking to `sinkage` \[J/m²\] (`virgin_work`).
+    virgin_work: f64,
     tan_phi: f64,
     cohesion: f64,
     shear_modulus: f64,
@@ -308,6 +340,12 @@ fn to_world(c: f64, s: f64, a: [f64; 2]) -> [f64; 2] {
     [c * a[0] - s * a[1], s * a[0] + c * a[1]]
 }
 
+/// Bekker's work per unit area of sinking to `z` \[m\] on the curve p = k zⁿ:
+/// k z^(n+1)/(n+1) \[J/m²\].
+fn virgin_work(k: f64, n: f64, z: f64) -> f64 {
+    k * z.powf(n + 1.0) / (n + 1.0)
+}
+
 /// A smooth sign: v/√(v² + ε²).
 fn smooth_sign(v: f64) -> f64 {
     v / (v * v + COULOMB_SMOOTHING_MPS * COULOMB_SMOOTHING_MPS).sqrt()
@@ -351,6 +389,11 @@ impl Derived {
             station_area,
             pressure,
             sinkage: s.sinkage(pressure, t.shoe_width_m),
+            virgin_work: virgin_work(
+                s.bekker_modulus(t.shoe_width_m),
+                s.n,
+                s.sinkage(pressure, t.shoe_width_m),
+            ),
             tan_phi: s.friction_angle_deg.to_radians().tan(),
             cohesion: s.cohesion_pa,
             shear_modulus: s.shear_modulus_m,
@@ -565,20 +608,38 @@ impl Derived {
     /// length). Loaded soil rebounded to z_u(1 − r_s) (RecurDyn's unloading line of slope
     /// k_u = p_u/(z_u r_s), r_s = `soil.sinkage_ratio`) and reloads along it: up to p_u at
     /// the work ½ p (z − z_u(1 − r_s)), beyond p_u on along the virgin curve.
+    ///
+    /// At the static pressure (every station on the flat, and the cells it leaves) the
+    /// sinkage and the virgin work are the ones `Derived::new` computed, by the same
+    /// expressions: the same bits without Bekker's powers each step.
     fn compaction_work(&self, p: f64, p_u: f64) -> (f64, f64) {
         let s = &self.soil;
         let k = s.bekker_modulus(self.shoe_width);
-        let z0 = s.sinkage(p, self.shoe_width);
-        let virgin = |z: f64| k * z.powf(s.n + 1.0) / (s.n + 1.0);
+        let sinkage = |q: f64| {
+            if q == self.pressure {
+                self.sinkage
+            } else {
+                s.sinkage(q, self.shoe_width)
+            }
+        };
+        let virgin = |z: f64| {
+            if z == self.sinkage {
+                self.virgin_work
+            } else {
+                virgin_work(k, s.n, z)
+            }
+        };
         if p_u <= 0.0 {
+            let z0 = sinkage(p);
             return (virgin(z0), z0);
         }
-        let z_u = s.sinkage(p_u, self.shoe_width);
+        let z_u = sinkage(p_u);
         let rebound = s.sinkage_ratio * z_u;
         if p <= p_u {
             let z = z_u - (p_u - p) * rebound / p_u;
             (0.5 * p * (z - (z_u - rebound)), z)
         } else {
+            let z0 = sinkage(p);
             (0.5 * p_u * rebound + virgin(z0) - virgin(z_u), z0)
         }
     }
@@ -740,7 +801,7 @@ impl Simulator {
             belts,
             memory: (config.terrain.memory_cell_m > 0.0).then(|| TerrainMemory {
                 cell: config.terrain.memory_cell_m,
-                loaded: std::collections::HashMap::new(),
+                loaded: std::collections::HashMap::default(),
             }),
             steps: 0,
             theta: 0.0,
