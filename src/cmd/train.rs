@@ -6,7 +6,8 @@ use std::time::Duration;
 
 use anyhow::{Context, Result};
 use dslv_svr::{
-    AnyModel, ArxModel, BaselineReport, IcrModel, ModelKind, MotionModel, TrainConfig, TrainReport,
+    AnyModel, ArxModel, BaselineReport, IcrModel, KernelModel, LandmarkChoice, LinearLoss,
+    ModelKind, MotionModel, TrainConfig, TrainReport,
 };
 use indicatif::{ProgressBar, ProgressStyle};
 
@@ -299,6 +300,23 @@ pub fn summary(r: &TrainReport) -> String {
         r.threads,
         r.elapsed_s
     );
+    let model = &r.config.model;
+    if model.kernel != KernelModel::Exact {
+        s.push_str(&format!(
+            "kernel model: {}, {} landmarks ({}), linear epsilon-SVR with {} loss; SVs counts \
+             the landmarks\n",
+            model.kernel.name(),
+            model.features,
+            match model.landmarks {
+                LandmarkChoice::KMeansPlusPlus => "k-means++",
+                LandmarkChoice::Stride => "stride",
+            },
+            match model.loss {
+                LinearLoss::L1 => "L1",
+                LinearLoss::L2 => "L2",
+            },
+        ));
+    }
     s.push_str(&format!(
         "{:<8} {:>10} {:>10} {:>8} {:>11} {:>7} {:>7} {:>6} {:>8}\n",
         "target", "C", "epsilon", "sigma", "fitness", "evals", "reused", "SVs", "time_s"

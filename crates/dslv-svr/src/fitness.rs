@@ -9,10 +9,11 @@ use std::sync::atomic::{AtomicU64, Ordering};
 
 use serde::{Deserialize, Serialize};
 
+use crate::approx::{self, KernelModel, Landmarks, LinearStart, ModelConfig};
 use crate::motion::SolverConfig;
 use crate::pipeline::Fold;
 use crate::pso::Objective;
-use crate::{SquaredDistances, SvrError, SvrParams, WarmStart, fit_precomputed};
+use crate::{SquaredDistances, SvrError, SvrModel, SvrParams, WarmStart, fit_precomputed};
 
 /// What the swarm minimises for one state model (all values in scaled target units).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
@@ -441,22 +442,63 @@ impl Hyperparameters {
 /// Validation rows of a fold: scaled inputs and the six scaled target columns.
 type Rows = (Vec<Vec<f64>>, [Vec<f64>; 6]);
 
+/// What a fold's fits read their kernel from.
+pub(crate) enum Basis {
+    /// The exact SVR: the fit rows' squared distances.
+    Exact(SquaredDistances),
+    /// The Nyström model: the fold's landmarks (chosen from its fit rows) and settings.
+    Nystroem(Landmarks, ModelConfig),
+}
+
 /// One fold's data, shared by every evaluation.
 pub(crate) struct FoldData {
-    pub dist: SquaredDistances,
+    pub basis: Basis,
     pub fit_x: Vec<Vec<f64>>,
     pub fit_y: [Vec<f64>; 6],
     /// `None`: validate in-sample (training MSE).
     pub validate: Option<Rows>,
 }
 
+/// A fold's earlier dual solution, the start of its next fit.
+#[derive(Clone, Debug)]
+pub(crate) enum FoldWarm {
+    Exact(WarmStart),
+    Linear(LinearStart),
+}
+
+/// One fit on a fold's fit rows.
+pub(crate) struct FoldFit {
+    pub model: SvrModel,
+    /// f(x_i) of the fit rows.
+    pub train_predictions: Vec<f64>,
+    /// SMO iterations (exact) or coordinate-descent epochs (Nyström).
+    pub iterations: usize,
+    pub converged: bool,
+    /// True when the search's iteration budget (not the solver's own limit) stopped it.
+    pub budgeted: bool,
+    pub warm: FoldWarm,
+}
+
 impl FoldData {
     /// Builds every fold's rows and distance matrix from the scaled training set.
+    #[cfg(test)]
     pub(crate) fn build(
         folds: &[Fold],
         x: &[Vec<f64>],
         y: &[Vec<f64>; 6],
         in_sample: bool,
+    ) -> Result<Vec<FoldData>, SvrError> {
+        Self::build_for(folds, x, y, in_sample, &ModelConfig::default())
+    }
+
+    /// As [`build`](Self::build), for the kernel model `model`: the exact model's folds
+    /// keep their distance matrices, the Nyström model's their landmarks.
+    pub(crate) fn build_for(
+        folds: &[Fold],
+        x: &[Vec<f64>],
+        y: &[Vec<f64>; 6],
+        in_sample: bool,
+        model: &ModelConfig,
     ) -> Result<Vec<FoldData>, SvrError> {
         folds
             .iter()
@@ -469,14 +511,63 @@ impl FoldData {
                         std::array::from_fn(|j| f.validate.iter().map(|&i| y[j][i]).collect()),
                     )
                 });
+                let basis = match model.kernel {
+                    KernelModel::Exact => Basis::Exact(SquaredDistances::new(&fit_x)?),
+                    KernelModel::Nystroem => {
+                        Basis::Nystroem(Landmarks::choose(&fit_x, model)?, model.clone())
+                    }
+                };
                 Ok(FoldData {
-                    dist: SquaredDistances::new(&fit_x)?,
+                    basis,
                     fit_x,
                     fit_y,
                     validate,
                 })
             })
             .collect()
+    }
+
+    /// Fits target `target` on the fold's fit rows with `params`, from `warm` if given
+    /// (a start of the other kind is ignored).
+    pub(crate) fn fit(
+        &self,
+        target: usize,
+        params: &SvrParams,
+        warm: Option<&FoldWarm>,
+    ) -> Result<FoldFit, SvrError> {
+        let y = &self.fit_y[target];
+        match &self.basis {
+            Basis::Exact(dist) => {
+                let start = match warm {
+                    Some(FoldWarm::Exact(w)) => Some(w),
+                    _ => None,
+                };
+                let fit = fit_precomputed(dist, &self.fit_x, y, params, start)?;
+                Ok(FoldFit {
+                    model: fit.model,
+                    train_predictions: fit.train_predictions,
+                    iterations: fit.iterations,
+                    converged: fit.converged,
+                    budgeted: !fit.converged && params.max_iterations.is_some(),
+                    warm: FoldWarm::Exact(fit.warm),
+                })
+            }
+            Basis::Nystroem(marks, cfg) => {
+                let start = match warm {
+                    Some(FoldWarm::Linear(w)) => Some(w),
+                    _ => None,
+                };
+                let fit = approx::fit(marks, &self.fit_x, y, params, cfg, start)?;
+                Ok(FoldFit {
+                    model: fit.model,
+                    train_predictions: fit.train_predictions,
+                    iterations: fit.epochs,
+                    converged: fit.converged,
+                    budgeted: false,
+                    warm: FoldWarm::Linear(fit.warm),
+                })
+            }
+        }
     }
 }
 
@@ -498,7 +589,7 @@ pub(crate) struct SvrObjective<'a> {
 }
 
 impl Objective for SvrObjective<'_> {
-    type Warm = Vec<Option<WarmStart>>;
+    type Warm = Vec<Option<FoldWarm>>;
 
     fn evaluate(&self, position: &[f64], warm: &mut Option<Self::Warm>) -> Result<f64, SvrError> {
         let params = self.search.hyperparameters(position).params(self.solver);
@@ -508,10 +599,8 @@ impl Objective for SvrObjective<'_> {
         let mut total = 0.0;
         for (fold, start) in self.folds.iter().zip(starts.iter_mut()) {
             let y = &fold.fit_y[self.target];
-            let fit = fit_precomputed(
-                &fold.dist,
-                &fold.fit_x,
-                y,
+            let fit = fold.fit(
+                self.target,
                 &params,
                 if warm_start { start.as_ref() } else { None },
             )?;
@@ -521,7 +610,7 @@ impl Objective for SvrObjective<'_> {
                 .fetch_add(fit.iterations as u64, Ordering::Relaxed);
             if !fit.converged {
                 self.work.unconverged.fetch_add(1, Ordering::Relaxed);
-                penalised |= self.solver.iteration_budget > 0;
+                penalised |= fit.budgeted;
             }
             total += match &fold.validate {
                 None => mse(fit.train_predictions.iter().copied(), y),

@@ -16,12 +16,12 @@ use std::sync::atomic::Ordering;
 use dslv_types::{Trajectory, VehicleState};
 
 use crate::features::wrap_angle;
-use crate::fitness::{FoldData, SearchBox, Work};
+use crate::fitness::{FoldData, FoldWarm, SearchBox, Work};
 use crate::motion::SolverConfig;
 use crate::pipeline::{MinMaxScaler, Pair};
 use crate::prior::PriorRef;
 use crate::pso::Objective;
-use crate::{FeatureSet, SvrError, SvrModel, WarmStart, fit_precomputed};
+use crate::{FeatureSet, SvrError, SvrModel};
 
 /// The error a step scores once its rollout has stopped being finite \[m\]: far beyond
 /// any error a finite rollout of a vehicle's few metres makes in one horizon, so a
@@ -175,7 +175,7 @@ pub(crate) struct FreeRunObjective<'a> {
 }
 
 impl Objective for FreeRunObjective<'_> {
-    type Warm = Vec<Option<WarmStart>>;
+    type Warm = Vec<Option<FoldWarm>>;
 
     fn evaluate(&self, position: &[f64], warm: &mut Option<Self::Warm>) -> Result<f64, SvrError> {
         let params = self.search.hyperparameters(position).params(self.solver);
@@ -184,10 +184,8 @@ impl Objective for FreeRunObjective<'_> {
         let starts = warm.get_or_insert_with(|| vec![None; self.folds.len()]);
         let mut total = 0.0;
         for (f, (fold, start)) in self.folds.iter().zip(starts.iter_mut()).enumerate() {
-            let fit = fit_precomputed(
-                &fold.dist,
-                &fold.fit_x,
-                &fold.fit_y[self.target],
+            let fit = fold.fit(
+                self.target,
                 &params,
                 if warm_start { start.as_ref() } else { None },
             )?;
@@ -197,7 +195,7 @@ impl Objective for FreeRunObjective<'_> {
                 .fetch_add(fit.iterations as u64, Ordering::Relaxed);
             if !fit.converged {
                 self.work.unconverged.fetch_add(1, Ordering::Relaxed);
-                penalised |= self.solver.iteration_budget > 0;
+                penalised |= fit.budgeted;
             }
             let fixed = &self.fixed[f];
             let candidate = &fit.model;

@@ -28,6 +28,7 @@
 //! # Ok::<(), dslv_svr::SvrError>(())
 //! ```
 
+mod approx;
 mod baseline;
 mod bayes;
 mod error;
@@ -45,6 +46,9 @@ mod simd;
 mod smo;
 mod svr;
 
+pub use approx::{
+    KernelModel, LandmarkChoice, LinearLoss, MAX_FEATURES, ModelConfig, fit_nystroem,
+};
 pub use baseline::{ArxModel, BaselineReport, IcrModel};
 pub use bayes::BayesConfig;
 pub use error::SvrError;

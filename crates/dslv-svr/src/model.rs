@@ -4,8 +4,9 @@
 //! A model file is MessagePack, sealed with a CRC-32 ([`dslv_types::seal`]): a map with
 //! `format` = [`MODEL_FORMAT`], `format_version`, `kind` (`svr`, `icr`, `arx`) and
 //! `model`. Version 1 files (before the baselines) have no `kind` and hold an SVR model;
-//! version 2 files cannot hold an SVR model with an ICR prior (version 3); both are still
-//! read.
+//! version 2 files cannot hold an SVR model with an ICR prior (version 3); version 3 files
+//! hold only exact SVRs (version 4 adds the kernel model of the training config, and with
+//! it the Nyström model); all are still read.
 
 use std::path::Path;
 
@@ -23,8 +24,10 @@ use crate::pipeline;
 pub const MODEL_FORMAT: &str = "dslv-motion-model";
 
 /// The version of the motion-model file format written by this crate (2: a `kind` field;
-/// 3: an SVR model may carry an ICR prior, which a version-2 reader would ignore).
-pub const MODEL_FORMAT_VERSION: u32 = 3;
+/// 3: an SVR model may carry an ICR prior, which a version-2 reader would ignore; 4: the
+/// stored training config has a `[model]` table, and an SVR model's state models may be
+/// Nyström expansions over landmarks instead of support vectors).
+pub const MODEL_FORMAT_VERSION: u32 = 4;
 
 /// The oldest model file version this crate still reads.
 pub const OLDEST_READABLE_MODEL_VERSION: u32 = 1;
@@ -524,12 +527,70 @@ mod tests {
             }
 
             #[test]
+            fn nystroem_jacobian_matches_finite_differences(
+                s in state(), l in 0.0f64..120.0, r in 0.0f64..120.0,
+            ) {
+                agree(crate::motion::tests::tiny_nystroem_model(), &s, [l, r])
+                    .map_err(TestCaseError::fail)?;
+            }
+
+            #[test]
             fn svr_jacobian_matches_finite_differences(
                 s in state(), l in 0.0f64..120.0, r in 0.0f64..120.0,
             ) {
                 agree(svr(), &s, [l, r]).map_err(TestCaseError::fail)?;
             }
         }
+    }
+
+    /// Contract: a version-3 file (written by the build before the kernel model, its
+    /// stored config without `[model]`) still loads, as an exact model that predicts what
+    /// the old build predicted, and is written back as version 4 that reads the same.
+    ///
+    /// tests/fixtures/model-v3.msgpack was written by main at 4e76380 (format version 3):
+    /// `MotionModel::train` on datasets/examples/turn.msgpack with `TrainConfig::quick()`
+    /// reduced to a 4 × 2 swarm, then `save`; the same build printed the prediction below
+    /// from the loaded file (sample 20 of turn.msgpack).
+    #[test]
+    fn a_version_3_model_file_still_loads() {
+        /// The old build summed the kernel terms in another order.
+        const PREDICTION_TOL: f64 = 1e-9;
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("tests/fixtures/model-v3.msgpack");
+        #[derive(Deserialize)]
+        struct Head {
+            format_version: u32,
+        }
+        let bytes = std::fs::read(&path).expect("fixture");
+        let payload = dslv_types::unseal(&path, &bytes).expect("sealed");
+        let head: Head = rmp_serde::from_slice(payload).expect("head");
+        assert_eq!(
+            head.format_version, 3,
+            "the fixture must be a genuine version-3 file"
+        );
+        let m = AnyModel::load(&path).expect("v3 file");
+        let AnyModel::Svr(svr) = &m else {
+            panic!("{:?}", m.kind())
+        };
+        assert_eq!(svr.config().model, crate::ModelConfig::default());
+        let s = VehicleState::from_array([0.4750000000000001, 0.0, 0.0, 0.5, 0.0, 0.0]);
+        let next = m.as_model().predict_next(&s, [80.0, 110.0]).to_array();
+        let old = [
+            0.5250000001423171,
+            -6.63565063144348e-14,
+            2.4172657205812373e-13,
+            0.5002137568856493,
+            -0.0003454805681913411,
+            0.0018038340974169155,
+        ];
+        for (k, (a, b)) in next.iter().zip(old).enumerate() {
+            assert!(
+                (a - b).abs() < PREDICTION_TOL,
+                "state {k}: {a} vs the old build's {b}"
+            );
+        }
+        let back = AnyModel::from_bytes(&m.to_bytes().expect("encode"), "m").expect("v4");
+        assert_eq!(back, m);
     }
 
     #[test]

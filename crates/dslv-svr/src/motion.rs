@@ -8,6 +8,7 @@ use std::time::Instant;
 use dslv_types::{CommandMode, Trajectory, VehicleState};
 use serde::{Deserialize, Serialize};
 
+use crate::approx::{self, KernelModel, Landmarks, ModelConfig};
 use crate::bayes::{Bayes, BayesConfig};
 use rayon::prelude::*;
 
@@ -38,6 +39,12 @@ const FREE_RUN_SEED_OFFSET: u64 = 100;
 
 fn one() -> usize {
     1
+}
+
+/// What the final fits read their kernel from.
+enum FinalBasis {
+    Exact(SquaredDistances),
+    Nystroem(Landmarks),
 }
 
 /// One target's one-step search, kept for the free-run stage and the report.
@@ -153,6 +160,9 @@ pub struct TrainConfig {
     pub bayes: BayesConfig,
     /// The SVR solver.
     pub solver: SolverConfig,
+    /// The kernel model: the exact SVR (default) or the Nyström approximation for long
+    /// recordings (`[model] kernel = "nystroem"`, `features = m`).
+    pub model: ModelConfig,
 }
 
 /// The keys a training config file (or a model file's copy of it) may hold: those of
@@ -171,6 +181,7 @@ struct TrainConfigKeys {
     pso: PsoConfig,
     bayes: BayesConfig,
     solver: SolverConfig,
+    model: ModelConfig,
 }
 
 impl Default for TrainConfigKeys {
@@ -187,6 +198,7 @@ impl Default for TrainConfigKeys {
             pso: d.pso,
             bayes: d.bayes,
             solver: d.solver,
+            model: d.model,
         }
     }
 }
@@ -221,6 +233,7 @@ impl TryFrom<TrainConfigKeys> for TrainConfig {
             pso: k.pso,
             bayes: k.bayes,
             solver: k.solver,
+            model: k.model,
         })
     }
 }
@@ -246,6 +259,7 @@ impl Default for TrainConfig {
             },
             bayes: BayesConfig::default(),
             solver: SolverConfig::default(),
+            model: ModelConfig::default(),
         }
     }
 }
@@ -269,6 +283,7 @@ impl TrainConfig {
                 iteration_budget: 0,
                 ..SolverConfig::default()
             },
+            model: ModelConfig::default(),
         }
     }
 
@@ -375,6 +390,7 @@ impl TrainConfig {
         self.search.validate()?;
         self.pso.validate()?;
         self.bayes.validate()?;
+        self.model.validate()?;
         if !(self.solver.tolerance.is_finite() && self.solver.tolerance > 0.0) {
             return bad(
                 "solver.tolerance",
@@ -701,7 +717,7 @@ impl MotionModel {
                 validate: f.validate.into_iter().step_by(stride).collect(),
             })
             .collect();
-        let fold_data = FoldData::build(&folds, &set.x, &set.y, in_sample)?;
+        let fold_data = FoldData::build_for(&folds, &set.x, &set.y, in_sample, &config.model)?;
         let names = features.target_names();
 
         // Stage 1: each target's one-step fitness.
@@ -748,14 +764,8 @@ impl MotionModel {
         let mut free_reports: Vec<Option<FreeRunReport>> = vec![None; 6];
         if let Some((windows, heading_length_m)) = &rollouts {
             let fit_fold = |f: &FoldData, j: usize, h: &Hyperparameters| {
-                fit_precomputed(
-                    &f.dist,
-                    &f.fit_x,
-                    &f.fit_y[j],
-                    &h.params(&config.solver),
-                    None,
-                )
-                .map(|fit| fit.model)
+                f.fit(j, &h.params(&config.solver), None)
+                    .map(|fit| fit.model)
             };
             let mut fixed: Vec<Vec<SvrModel>> = fold_data
                 .par_iter()
@@ -836,23 +846,42 @@ impl MotionModel {
         let final_x: Vec<Vec<f64>> = set.x.iter().step_by(final_stride).cloned().collect();
         let final_y: [Vec<f64>; 6] =
             std::array::from_fn(|j| set.y[j].iter().step_by(final_stride).copied().collect());
-        let full = SquaredDistances::new(&final_x)?;
+        // The exact model's final fits share one distance matrix; the Nyström model's one
+        // set of landmarks (chosen from all final pairs; n² distances would not fit).
+        let basis = match config.model.kernel {
+            KernelModel::Exact => FinalBasis::Exact(SquaredDistances::new(&final_x)?),
+            KernelModel::Nystroem => {
+                FinalBasis::Nystroem(Landmarks::choose(&final_x, &config.model)?)
+            }
+        };
         let mut states = Vec::with_capacity(6);
         let mut reports = Vec::with_capacity(6);
         for (j, (s, free_run)) in searched.into_iter().zip(free_reports).enumerate() {
             let t0 = Instant::now();
             let hyper = hypers[j];
-            let fit = fit_precomputed(
-                &full,
-                &final_x,
-                &final_y[j],
-                &SvrParams {
-                    max_iterations: None,
-                    c: hyper.params(&config.solver).c * final_stride as f64 / stride as f64,
-                    ..hyper.params(&config.solver)
-                },
-                None,
-            )?;
+            let params = SvrParams {
+                max_iterations: None,
+                c: hyper.params(&config.solver).c * final_stride as f64 / stride as f64,
+                ..hyper.params(&config.solver)
+            };
+            let model = match &basis {
+                FinalBasis::Exact(full) => {
+                    fit_precomputed(full, &final_x, &final_y[j], &params, None)?.model
+                }
+                FinalBasis::Nystroem(marks) => {
+                    let fit =
+                        approx::fit(marks, &final_x, &final_y[j], &params, &config.model, None)?;
+                    if !fit.converged {
+                        tracing::warn!(
+                            "the final Nyström fit of {} stopped at model.max_epochs = {} \
+                             before reaching model.tolerance",
+                            names[j],
+                            config.model.max_epochs
+                        );
+                    }
+                    fit.model
+                }
+            };
             let outcome = s.outcome;
             reports.push(StateReport {
                 target: names[j].to_string(),
@@ -866,7 +895,7 @@ impl MotionModel {
                 smo_iterations: s.work.smo_iterations.load(Ordering::Relaxed),
                 unconverged: s.work.unconverged.load(Ordering::Relaxed),
                 reached_threshold: outcome.reached_threshold,
-                n_support: fit.model.n_support(),
+                n_support: model.n_support(),
                 elapsed_s: s.elapsed_s
                     + free_run.as_ref().map_or(0.0, |f| f.elapsed_s)
                     + t0.elapsed().as_secs_f64(),
@@ -876,7 +905,7 @@ impl MotionModel {
                 target: names[j].to_string(),
                 hyperparameters: hyper,
                 fitness_history: outcome.history,
-                svr: fit.model,
+                svr: model,
             });
         }
         let training_data = fingerprints(trajectories, config.train_fraction);
@@ -1198,6 +1227,157 @@ pub(crate) mod tests {
         vec![lagged_run(&truth(), 400, 0.7)]
     }
 
+    /// Landmarks of [`tiny_nystroem_model`].
+    pub(crate) const TINY_LANDMARKS: usize = 24;
+
+    /// [`tiny_config`] with the Nyström kernel model of [`TINY_LANDMARKS`] landmarks.
+    pub(crate) fn tiny_nystroem_config() -> TrainConfig {
+        TrainConfig {
+            model: ModelConfig {
+                kernel: KernelModel::Nystroem,
+                features: TINY_LANDMARKS,
+                ..ModelConfig::default()
+            },
+            ..tiny_config()
+        }
+    }
+
+    /// One Nyström model trained on [`runs`] with [`tiny_nystroem_config`].
+    pub(crate) fn tiny_nystroem_model() -> &'static MotionModel {
+        static MODEL: std::sync::OnceLock<MotionModel> = std::sync::OnceLock::new();
+        MODEL.get_or_init(|| {
+            MotionModel::train(&runs(), &tiny_nystroem_config(), &mut |_| {})
+                .unwrap()
+                .0
+        })
+    }
+
+    /// RMS one-step position error \[m\] of `m` on the test blocks (last 30 %) of [`runs`].
+    fn test_block_rms_m(m: &MotionModel) -> f64 {
+        let (mut sum, mut n) = (0.0, 0usize);
+        for run in runs() {
+            let k = pipeline::split_index(run.samples.len(), 0.7);
+            for w in run.samples[k..].windows(2) {
+                let u = [w[0].drive.left.0, w[0].drive.right.0];
+                let p = m.predict_next(&w[0].state, u);
+                let (dx, dy) = (p.x.0 - w[1].state.x.0, p.y.0 - w[1].state.y.0);
+                sum += dx * dx + dy * dy;
+                n += 1;
+            }
+        }
+        (sum / n as f64).sqrt()
+    }
+
+    /// The Nyström model: every state model is an expansion over at most m landmarks, it
+    /// predicts the unseen test blocks about as well as the exact SVR trained on the same
+    /// pairs with the same search, and its file reads back predicting bit-identically.
+    #[test]
+    fn a_nystroem_model_predicts_like_the_exact_one_with_m_kernel_terms() {
+        /// Allowed growth of the test-block error over the exact model's.
+        const ACCURACY_FACTOR: f64 = 2.0;
+        let m = tiny_nystroem_model();
+        assert_eq!(m.config().model.kernel, KernelModel::Nystroem);
+        for s in m.states() {
+            assert!(s.svr.n_support() <= TINY_LANDMARKS, "{}", s.svr.n_support());
+        }
+        let (approx, exact) = (test_block_rms_m(m), test_block_rms_m(tiny_model()));
+        assert!(approx.is_finite() && exact.is_finite());
+        assert!(
+            approx <= ACCURACY_FACTOR * exact,
+            "Nyström {approx} m vs exact {exact} m"
+        );
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("n.msgpack");
+        m.save(&path).unwrap();
+        let back = MotionModel::load(&path).unwrap();
+        assert_eq!(&back, m);
+        for k in runs()[1].samples.iter().step_by(9) {
+            let u = [k.drive.left.0, k.drive.right.0];
+            let (a, b) = (m.predict_next(&k.state, u), back.predict_next(&k.state, u));
+            for (p, q) in a.to_array().iter().zip(b.to_array()) {
+                assert_eq!(p.to_bits(), q.to_bits());
+            }
+        }
+    }
+
+    /// The Nyström model trains under the other tuner and the free-run fitness too, and
+    /// the same config and data give the same model.
+    #[test]
+    fn a_nystroem_model_trains_with_bayes_and_the_free_run_fitness() {
+        let mut cfg = tiny_nystroem_config();
+        cfg.search.method = SearchMethod::Bayes;
+        cfg.bayes.initial = 4;
+        cfg.bayes.iterations = 2;
+        cfg.fitness = FitnessMode::FreeRun {
+            folds: 2,
+            horizon_s: 2.0,
+            heading_length_m: 1.0,
+        };
+        let (a, report) = MotionModel::train(&runs(), &cfg, &mut |_| {}).unwrap();
+        assert!(report.states.iter().all(|s| s.free_run.is_some()));
+        assert!(report.states.iter().all(|s| s.n_support <= TINY_LANDMARKS));
+        let (b, _) = MotionModel::train(&runs(), &cfg, &mut |_| {}).unwrap();
+        assert_eq!(a, b);
+    }
+
+    /// `[model]` reads with defaults for missing keys; unknown keys and kinds are errors.
+    #[test]
+    fn the_model_table_selects_the_kernel_model() {
+        let c = TrainConfig::from_toml("[model]\nkernel = \"nystroem\"\nfeatures = 64\n").unwrap();
+        assert_eq!(c.model.kernel, KernelModel::Nystroem);
+        assert_eq!(c.model.features, 64);
+        assert_eq!(c.model.loss, ModelConfig::default().loss);
+        assert_eq!(
+            TrainConfig::from_toml("").unwrap().model,
+            ModelConfig::default()
+        );
+        assert_eq!(ModelConfig::default().kernel, KernelModel::Exact);
+        // A bad kind or an unknown key: the parse error shows the line with the key and
+        // says what is wrong and what is allowed.
+        for (text, says) in [
+            ("[model]\nkernel = \"rff\"\n", ["kernel", "rff", "nystroem"]),
+            (
+                "[model]\nlandmark = \"stride\"\n",
+                ["landmark", "unknown field", "landmarks"],
+            ),
+            ("[model]\nloss = \"l3\"\n", ["loss", "l3", "l2"]),
+            (
+                "[model]\nlandmarks = \"random\"\n",
+                ["landmarks", "random", "k-means++"],
+            ),
+            ("[model]\nfeatures = -3\n", ["features", "-3", "usize"]),
+        ] {
+            match TrainConfig::from_toml(text) {
+                Err(SvrError::ConfigParse { reason }) => {
+                    for word in says {
+                        assert!(reason.contains(word), "{text}: {reason} lacks {word}");
+                    }
+                }
+                other => panic!("{text}: {other:?}"),
+            }
+        }
+        // A value of the right type outside its range: the field is named.
+        for (text, field) in [
+            (
+                "[model]\nkernel = \"nystroem\"\nfeatures = 1\n",
+                "model.features",
+            ),
+            ("[model]\nfeatures = 5000\n", "model.features"),
+            ("[model]\ntolerance = 0.0\n", "model.tolerance"),
+            ("[model]\ntolerance = -1e-3\n", "model.tolerance"),
+            ("[model]\nmax_epochs = 0\n", "model.max_epochs"),
+        ] {
+            let e = TrainConfig::from_toml(text).expect_err(text);
+            assert!(
+                matches!(&e, SvrError::InvalidTrainConfig { field: f, .. } if f == field),
+                "{text}: {e:?}"
+            );
+            assert!(e.to_string().contains(field), "{e}");
+        }
+        let c = tiny_nystroem_config();
+        assert_eq!(TrainConfig::from_toml(&c.to_toml()).unwrap(), c);
+    }
+
     /// One model with the ICR prior trained on [`belt_runs`] with [`tiny_config`].
     pub(crate) fn tiny_icr_model() -> &'static MotionModel {
         static MODEL: std::sync::OnceLock<MotionModel> = std::sync::OnceLock::new();
@@ -1320,7 +1500,7 @@ pub(crate) mod tests {
         }
         let head: Head = rmp_serde::from_slice(&bytes).unwrap();
         assert_eq!(head.format_version, crate::MODEL_FORMAT_VERSION);
-        assert_eq!(crate::MODEL_FORMAT_VERSION, 3);
+        assert_eq!(crate::MODEL_FORMAT_VERSION, 4);
     }
 
     /// The lagged ICR prior recovers the lag of a vehicle whose velocities move 30 % of
@@ -1532,6 +1712,18 @@ pub(crate) mod tests {
         assert_eq!(paper.search, SearchBox::paper());
         let quick = TrainConfig::load(&dir.join("quick.toml")).unwrap();
         assert_eq!(quick.search, SearchBox::default());
+        let approx = TrainConfig::load(&dir.join("approx.toml")).unwrap();
+        assert_eq!(approx.model.kernel, KernelModel::Nystroem);
+        assert_eq!(approx.model.features, 200);
+        assert_eq!(
+            TrainConfig {
+                model: ModelConfig::default(),
+                ..approx.clone()
+            },
+            TrainConfig::default(),
+            "approx.toml is the default but for [model]"
+        );
+        assert_ne!(approx, TrainConfig::default());
     }
 
     #[test]

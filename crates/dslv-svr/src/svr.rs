@@ -413,6 +413,29 @@ impl TryFrom<ModelRepr> for SvrModel {
 }
 
 impl SvrModel {
+    /// An RBF kernel expansion f(x) = Σ_k coef_k exp(−γ‖c_k − x‖²) − ρ over any centres
+    /// (row-major, `n_features` per centre): the form the Nyström model folds into.
+    ///
+    /// Errors: [`SvrError::InvalidModel`] for inconsistent sizes or non-finite values.
+    pub(crate) fn rbf_expansion(
+        gamma: f64,
+        n_features: usize,
+        centres: Vec<f64>,
+        coef: Vec<f64>,
+        rho: f64,
+    ) -> Result<Self, SvrError> {
+        Self::try_from(ModelRepr {
+            kernel: Kernel::Rbf,
+            gamma,
+            n_features,
+            support: centres,
+            coef,
+            rho,
+        })
+    }
+}
+
+impl SvrModel {
     /// Fits an ε-SVR on rows `x` and targets `y`, computing only the kernel rows the solver
     /// touches; use [`fit_precomputed`] to share one distance matrix across many fits. Both
     /// give identical models.
