@@ -421,6 +421,17 @@ pub(crate) fn dot(a: &[f64], b: &[f64]) -> f64 {
     a.iter().zip(b).map(|(x, y)| x * y).sum()
 }
 
+#[inline]
+pub(crate) fn squared_distance(a: &[f64], b: &[f64]) -> f64 {
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| {
+            let t = x - y;
+            t * t
+        })
+        .sum()
+}
+
 /// e^x for the kernel's arguments x = −γD ≤ 0 (also correct for small positive x), without
 /// branches so the compiler vectorises whole rows: x = k ln 2 + r with |r| ≤ ln 2 / 2
 /// (Cody–Waite split of ln 2), e^r by its Taylor polynomial of degree 12 (truncation error
