@@ -413,6 +413,22 @@ fn halving_dt_moves_the_20_s_end_point_by_less_than_a_millimetre() {
     assert!(moved < DT_HALVING_TOL_M, "moved {moved} m");
 }
 
+/// The gaps between the 60 s end points of scenario `s` run on `config` at dt = 5 and
+/// 2.5 ms, and at 2.5 and 1 ms \[m\].
+fn end_point_gaps(s: &Scenario, config: SimConfig) -> (f64, f64) {
+    let end = |dt_ms: f64| {
+        let mut c = config.clone();
+        c.integration.dt_ms = dt_ms;
+        let t = simulate(&c, &s.left, &s.right, Seconds(60.0), &mut |_| {}).expect("run");
+        t.samples.last().expect("samples").state
+    };
+    let gap = |a: &dslv_types::VehicleState, b: &dslv_types::VehicleState| {
+        (a.x.0 - b.x.0).hypot(a.y.0 - b.y.0)
+    };
+    let (a, b, c) = (end(5.0), end(2.5), end(1.0));
+    (gap(&a, &b), gap(&b, &c))
+}
+
 /// Issue 14: the 60 s end point of `constant` converges as the step shrinks: the gap
 /// between the 2.5 and 1 ms runs is no larger than the one between 5 and 2.5 ms, and below
 /// 20 mm. (Before the f64 build of rapier, f32 round-off made the 1 ms run worse than the
@@ -422,17 +438,7 @@ fn end_points_converge_as_the_step_shrinks() {
     /// Largest 2.5–1 ms gap of the 60 s end point \[m\] (issue 14).
     const CONVERGED_GAP_M: f64 = 0.02;
     let s = Scenario::named("constant").expect("constant");
-    let end = |dt_ms: f64| {
-        let mut c = s.config.clone();
-        c.integration.dt_ms = dt_ms;
-        let t = simulate(&c, &s.left, &s.right, Seconds(60.0), &mut |_| {}).expect("run");
-        t.samples.last().expect("samples").state
-    };
-    let gap = |a: &dslv_types::VehicleState, b: &dslv_types::VehicleState| {
-        (a.x.0 - b.x.0).hypot(a.y.0 - b.y.0)
-    };
-    let (a, b, c) = (end(5.0), end(2.5), end(1.0));
-    let (coarse, fine) = (gap(&a, &b), gap(&b, &c));
+    let (coarse, fine) = end_point_gaps(&s, s.config.clone());
     eprintln!("60 s end point: 5–2.5 ms gap {coarse} m, 2.5–1 ms gap {fine} m");
     assert!(
         fine <= coarse && fine < CONVERGED_GAP_M,
@@ -1395,17 +1401,7 @@ fn moving_shoes_energy_balances_within_one_percent() {
 fn moving_shoes_end_points_converge_as_the_step_shrinks() {
     const CONVERGED_GAP_M: f64 = 0.02;
     let s = Scenario::named("constant").expect("constant");
-    let end = |dt_ms: f64| {
-        let mut c = moving(s.config.clone());
-        c.integration.dt_ms = dt_ms;
-        let t = simulate(&c, &s.left, &s.right, Seconds(60.0), &mut |_| {}).expect("run");
-        t.samples.last().expect("samples").state
-    };
-    let gap = |a: &dslv_types::VehicleState, b: &dslv_types::VehicleState| {
-        (a.x.0 - b.x.0).hypot(a.y.0 - b.y.0)
-    };
-    let (a, b, c) = (end(5.0), end(2.5), end(1.0));
-    let (coarse, fine) = (gap(&a, &b), gap(&b, &c));
+    let (coarse, fine) = end_point_gaps(&s, moving(s.config.clone()));
     eprintln!("moving shoes, 60 s end point: 5–2.5 ms gap {coarse} m, 2.5–1 ms gap {fine} m");
     assert!(
         fine <= coarse && fine < CONVERGED_GAP_M,

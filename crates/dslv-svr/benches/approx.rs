@@ -9,26 +9,8 @@ use std::hint::black_box;
 use criterion::{Criterion, criterion_group, criterion_main};
 use dslv_svr::{KernelModel, ModelConfig, SvrModel, SvrParams, fit_nystroem};
 
-/// Rows and last-column targets of the vehicle fixture (scaled training pairs).
-fn vehicle() -> (Vec<Vec<f64>>, Vec<f64>) {
-    let path = concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/tests/fixtures/libsvm/vehicle.csv"
-    );
-    let text = std::fs::read_to_string(path).expect("fixture");
-    let mut x = Vec::new();
-    let mut y = Vec::new();
-    for line in text.lines().skip(1) {
-        let v: Vec<f64> = line
-            .split(',')
-            .map(|s| s.parse().expect("number"))
-            .collect();
-        let (t, f) = v.split_last().expect("columns");
-        y.push(*t);
-        x.push(f.to_vec());
-    }
-    (x, y)
-}
+mod common;
+use common::vehicle;
 
 /// n rows of eight slowly varying sinusoids in [0, 1] and a smooth target of them.
 fn time_series(n: usize) -> (Vec<Vec<f64>>, Vec<f64>) {

@@ -7,29 +7,8 @@ use std::hint::black_box;
 use criterion::{Criterion, criterion_group, criterion_main};
 use dslv_svr::{SquaredDistances, SvrModel, SvrParams, fit_precomputed};
 
-fn vehicle() -> (Vec<Vec<f64>>, Vec<f64>) {
-    read_csv(concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/tests/fixtures/libsvm/vehicle.csv"
-    ))
-}
-
-/// Rows and last-column targets of a fixture CSV with a header.
-fn read_csv(path: &str) -> (Vec<Vec<f64>>, Vec<f64>) {
-    let text = std::fs::read_to_string(path).expect("fixture");
-    let mut x = Vec::new();
-    let mut y = Vec::new();
-    for line in text.lines().skip(1) {
-        let v: Vec<f64> = line
-            .split(',')
-            .map(|s| s.parse().expect("number"))
-            .collect();
-        let (t, f) = v.split_last().expect("columns");
-        y.push(*t);
-        x.push(f.to_vec());
-    }
-    (x, y)
-}
+mod common;
+use common::{read_csv, vehicle};
 
 fn solver(c: &mut Criterion) {
     let (x, y) = vehicle();
