@@ -1,5 +1,5 @@
 //! Speed of the virtual prototype: one step of the default vehicle (2 × 12/24/32 shoes) with
-//! drive forces, and with the default speed servos (welded shoes, moving shoes, terrain
+//! drive forces, and with the default speed servos (the default moving shoes, welded shoes, terrain
 //! memory, bulldozing, and everything of issue 14 at once; that again over a bumpy height
 //! field instead of the plane slope, with grousers), and whole scenarios (with `constant`
 //! also with everything on, and with everything on over the height field). The real-time factor is simulated seconds per
@@ -44,14 +44,15 @@ fn one_step(c: &mut Criterion) {
     group.bench_function("2x24_shoes_speed_servo", |b| {
         b.iter(|| sim.step(black_box(speeds)).expect("step"))
     });
-    // The same with the shoes riding on their belts (`tracks.shoes = "moving"`).
-    let mut moving = config.clone();
-    moving.tracks.shoes = ShoeMotion::Moving;
-    let mut sim = Simulator::new(&moving).expect("moving shoes");
+    // The same with the shoes welded to the hull (`tracks.shoes = "welded"`, the default
+    // until 2026-12-23; the default rides them on their belts).
+    let mut welded = config.clone();
+    welded.tracks.shoes = ShoeMotion::Welded;
+    let mut sim = Simulator::new(&welded).expect("welded shoes");
     for _ in 0..1000 {
         sim.step(speeds).expect("warm-up");
     }
-    group.bench_function("2x24_moving_shoes_speed_servo", |b| {
+    group.bench_function("2x24_welded_shoes_speed_servo", |b| {
         b.iter(|| sim.step(black_box(speeds)).expect("step"))
     });
     // The same with terrain memory (`terrain.memory_cell_m`, the 0.1 m cells of

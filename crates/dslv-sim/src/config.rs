@@ -67,9 +67,20 @@ pub struct TrackParameters {
     /// Mass of each shoe body \[kg\], taken out of the vehicle mass (the total stays
     /// `vehicle.mass_kg`). Default 2.
     pub shoe_mass_kg: f64,
-    /// Effective circulating mass of each belt \[kg\]: belt plus the sprocket, idler and
-    /// roller inertia reflected to the belt. Default 40.
-    pub belt_mass_kg: f64,
+    /// Effective circulating mass of each belt \[kg\], the inertia of the belt equation,
+    /// when set: the whole of it (belt, sprocket, idler, rollers and motor reflected to the
+    /// belt). Default unset: the inertia comes from the bodies
+    /// ([`SimConfig::belt_inertia_kg`]), the closed loop's shoes plus
+    /// `tracks.rotating_mass_kg` plus the motor rotor `motor.rotor_inertia_kgm2` reflected
+    /// through the reducer. Trajectory files written before 2026-12-23 record 40 (5 for the
+    /// prototypes), so they re-simulate as they were.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub belt_mass_kg: Option<f64>,
+    /// The sprocket, idler and road rollers of each track reflected to the belt, Σ I/r²
+    /// \[kg\] (a solid disc of mass m rolling at its own radius adds m/2). Default 0: the seed
+    /// gives none. Part of the belt's inertia when `belt_mass_kg` is unset.
+    #[serde(skip_serializing_if = "is_zero")]
+    pub rotating_mass_kg: f64,
     /// Sprocket pitch radius \[m\]: converts belt travel into the encoder's sprocket angle
     /// and torque drive values into belt forces. Default 0.15.
     pub sprocket_radius_m: f64,
@@ -86,7 +97,7 @@ pub struct TrackParameters {
     /// (no calibration). The displacement model's Figure 10a calibration was 0.025
     /// (`configs/vehicle/displacement.toml`, docs/simulator.md).
     pub lateral_shear_factor: f64,
-    /// How the shoes of the ground run move (see [`ShoeMotion`]). Default `welded`.
+    /// How the shoes of the ground run move (see [`ShoeMotion`]). Default `moving`.
     pub shoes: ShoeMotion,
     /// Height h of the grousers (the cleats across each shoe) \[m\], below
     /// `shoe_width_m`. Along the track the soil between the grousers shears on its base
@@ -108,12 +119,13 @@ impl Default for TrackParameters {
             centre_distance_m: 1.3,
             shoes_per_track: 24,
             shoe_mass_kg: 2.0,
-            belt_mass_kg: 40.0,
+            belt_mass_kg: None,
+            rotating_mass_kg: 0.0,
             sprocket_radius_m: 0.15,
             internal_resistance_n: 5.0,
             internal_damping_n_per_mps: 10.0,
             lateral_shear_factor: 1.0,
-            shoes: ShoeMotion::Welded,
+            shoes: ShoeMotion::Moving,
             grouser_height_m: 0.0,
         }
     }
@@ -124,13 +136,14 @@ impl Default for TrackParameters {
 #[serde(rename_all = "snake_case")]
 pub enum ShoeMotion {
     /// The shoes are fixed to the hull at evenly spaced stations; the belt's shear history
-    /// is carried past them by an upwind advection of a per-station state. The default.
-    #[default]
+    /// is carried past them by an upwind advection of a per-station state. The default
+    /// until 2026-12-23 (`configs/vehicle/welded_shoes.toml`).
     Welded,
     /// The shoes ride on their belt: each track's shoe bodies move along the hull's x axis
     /// at the belt speed; a shoe that leaves the contact at one end re-enters at the other
     /// with no shear history, so each shoe's shear state is its own contact history
-    /// (j = i·x on a straight run).
+    /// (j = i·x on a straight run). The default.
+    #[default]
     Moving,
 }
 
@@ -465,6 +478,13 @@ pub struct MotorParameters {
     /// Efficiency from the motor shaft to the sprocket (reducer, seals, oil in the
     /// housing), in (0, 1]. Default 0.6, the middle of the seed's 50–70 %.
     pub efficiency: f64,
+    /// Moment of inertia of the motor's rotor (and the reducer's input gear) \[kg·m²\]: it
+    /// turns `reduction_ratio` times faster than the sprocket, so the belt feels it as a
+    /// mass J N²/r² (`tracks.sprocket_radius_m` = r), part of the belt's inertia when
+    /// `tracks.belt_mass_kg` is unset. Default 0: the seed gives no motor data. (A 4e-5
+    /// kg·m² rotor through 1:160 at r = 0.15 m would add 45.5 kg.)
+    #[serde(skip_serializing_if = "is_zero")]
+    pub rotor_inertia_kgm2: f64,
 }
 
 impl Default for MotorParameters {
@@ -474,6 +494,7 @@ impl Default for MotorParameters {
             voltage_v: 110.0,
             reduction_ratio: 160.0,
             efficiency: 0.6,
+            rotor_inertia_kgm2: 0.0,
         }
     }
 }
@@ -672,7 +693,6 @@ impl SimConfig {
                 centre_distance_m: 0.65,
                 shoes_per_track: 24,
                 shoe_mass_kg: 0.25,
-                belt_mass_kg: 5.0,
                 sprocket_radius_m: 0.075,
                 ..full.tracks
             },
@@ -748,6 +768,33 @@ impl SimConfig {
             .map_err(|e: toml::de::Error| toml_err(e.to_string()))?;
         merged.validate()?;
         Ok(merged)
+    }
+
+    /// Length of each track's closed belt loop \[m\]: the ground and return runs plus the
+    /// wrap round a sprocket and an idler of the sprocket's pitch radius at the ends of the
+    /// contact, 2l + 2πr (4.942 m by default).
+    pub fn belt_loop_length_m(&self) -> f64 {
+        let t = &self.tracks;
+        2.0 * t.contact_length_m + 2.0 * std::f64::consts::PI * t.sprocket_radius_m
+    }
+
+    /// The belt equation's inertia, the effective circulating mass of each track \[kg\]:
+    /// `tracks.belt_mass_kg` when it is set, otherwise from the bodies: the closed loop's
+    /// shoes (the ground run's `shoes_per_track` shoes at their pitch l/N, so the loop
+    /// holds `belt_loop_length_m()`·N/l of them, 59.3 × 2 kg = 118.6 kg by default), plus
+    /// `tracks.rotating_mass_kg`, plus the motor rotor reflected through the reducer,
+    /// J N²/r². Every shoe of the loop moves at the belt speed, round the sprocket and
+    /// idler as well, so the loop's kinetic energy is ½ m_loop V².
+    pub fn belt_inertia_kg(&self) -> f64 {
+        let t = &self.tracks;
+        if let Some(m) = t.belt_mass_kg {
+            return m;
+        }
+        let loop_shoes = self.belt_loop_length_m() * t.shoes_per_track as f64 / t.contact_length_m;
+        let ratio = self.motor.reduction_ratio / t.sprocket_radius_m;
+        loop_shoes * t.shoe_mass_kg
+            + t.rotating_mass_kg
+            + self.motor.rotor_inertia_kgm2 * ratio * ratio
     }
 
     /// The drive program of these two expressions under this config's reading
@@ -830,7 +877,23 @@ impl SimConfig {
             2.0 * n as f64 * t.shoe_mass_kg < 0.5 * v.mass_kg,
             "small enough that the shoes carry less than half the vehicle mass",
         )?;
-        positive("tracks.belt_mass_kg", t.belt_mass_kg)?;
+        if let Some(m) = t.belt_mass_kg {
+            positive("tracks.belt_mass_kg", m)?;
+            check(
+                "tracks.rotating_mass_kg",
+                t.rotating_mass_kg,
+                t.rotating_mass_kg == 0.0,
+                "0 (unset) with tracks.belt_mass_kg, which is the whole circulating mass",
+            )?;
+            check(
+                "motor.rotor_inertia_kgm2",
+                self.motor.rotor_inertia_kgm2,
+                self.motor.rotor_inertia_kgm2 == 0.0,
+                "0 (unset) with tracks.belt_mass_kg, which is the whole circulating mass",
+            )?;
+        }
+        non_negative("tracks.rotating_mass_kg", t.rotating_mass_kg)?;
+        non_negative("motor.rotor_inertia_kgm2", self.motor.rotor_inertia_kgm2)?;
         positive("tracks.sprocket_radius_m", t.sprocket_radius_m)?;
         non_negative("tracks.internal_resistance_n", t.internal_resistance_n)?;
         non_negative(
@@ -1124,8 +1187,52 @@ mod tests {
         assert_eq!(deep.soil, SoilParameters::deep_sea());
         let moving = SimConfig::load(&root.join("vehicle/moving_shoes.toml")).expect("moving");
         assert_eq!(moving.tracks.shoes, ShoeMotion::Moving);
+        let welded = SimConfig::load(&root.join("vehicle/welded_shoes.toml")).expect("welded");
+        assert_eq!(welded.tracks.shoes, ShoeMotion::Welded);
         let memory = SimConfig::load(&root.join("vehicle/terrain_memory.toml")).expect("memory");
         assert_eq!(memory.terrain.memory_cell_m, 0.1);
+    }
+
+    /// The belt's inertia from the bodies, worked by hand: the default loop is 2·2 + 2π·0.15
+    /// = 4.9425 m, 24 shoes per 2 m gives 59.31 shoes of 2 kg; a set `belt_mass_kg` is the
+    /// whole of it (old trajectory files), and is an error beside the parts it replaces.
+    #[test]
+    fn belt_inertia_comes_from_the_loops_shoes_and_the_reflected_parts() {
+        let c = SimConfig::default();
+        let loop_m = 4.0 + 0.3 * std::f64::consts::PI;
+        assert!((c.belt_loop_length_m() - loop_m).abs() < 1e-12);
+        assert!((c.belt_inertia_kg() - loop_m * 12.0 * 2.0).abs() < 1e-12);
+        assert!((c.belt_inertia_kg() - 118.62).abs() < 0.01);
+        let proto = SimConfig::prototype();
+        let proto_loop = 2.0 + 0.15 * std::f64::consts::PI;
+        assert!((proto.belt_inertia_kg() - proto_loop * 24.0 * 0.25).abs() < 1e-12);
+        // A 4e-5 kg·m² rotor through 1:160 at r = 0.15 m: 4e-5 · 160² / 0.15² = 45.51 kg.
+        let parts = SimConfig::from_toml(
+            "[tracks]\nrotating_mass_kg = 3.0\n[motor]\nrotor_inertia_kgm2 = 4e-5\n",
+        )
+        .expect("parts");
+        let rotor = 4e-5 * 160.0 * 160.0 / (0.15 * 0.15);
+        assert!((parts.belt_inertia_kg() - (c.belt_inertia_kg() + 3.0 + rotor)).abs() < 1e-9);
+        let set = SimConfig::from_toml("[tracks]\nbelt_mass_kg = 40.0\n").expect("set");
+        assert_eq!(set.belt_inertia_kg(), 40.0);
+        assert!(set.to_toml().contains("belt_mass_kg = 40.0"));
+        assert!(!c.to_toml().contains("belt_mass_kg"));
+        for text in [
+            "[tracks]\nbelt_mass_kg = 40.0\nrotating_mass_kg = 1.0\n",
+            "[tracks]\nbelt_mass_kg = 40.0\n[motor]\nrotor_inertia_kgm2 = 1e-4\n",
+            "[tracks]\nbelt_mass_kg = 0.0\n",
+            "[tracks]\nrotating_mass_kg = -1.0\n",
+            "[motor]\nrotor_inertia_kgm2 = nan\n",
+        ] {
+            let e = SimConfig::from_toml(text).expect_err(text).to_string();
+            assert!(
+                e.contains("tracks.belt_mass_kg")
+                    || e.contains("tracks.rotating_mass_kg")
+                    || e.contains("motor.rotor_inertia_kgm2"),
+                "{text}: {e}"
+            );
+            assert!(e.contains("line"), "{text}: {e}");
+        }
     }
 
     #[test]

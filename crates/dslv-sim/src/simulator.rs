@@ -468,7 +468,7 @@ impl Derived {
             bulldozing_coefficients: s.bulldozing_pressure_coefficients(),
             inv_mass: 1.0 / (cfg.vehicle.mass_kg + cfg.vehicle.added_mass_kg),
             inv_inertia: 1.0 / (cfg.vehicle.yaw_inertia_kgm2 + cfg.vehicle.added_yaw_inertia_kgm2),
-            belt_mass: t.belt_mass_kg,
+            belt_mass: cfg.belt_inertia_kg(),
             sprocket_radius: t.sprocket_radius_m,
             servo_max_force: cfg.drive.servo_max_torque_nm / t.sprocket_radius_m,
             servo_max_power: cfg.motor.sprocket_power_w(),

@@ -191,30 +191,58 @@ fn straight_line_terminal_speed_and_time_constant_match_the_drag_law() {
     let k_d = c.water.drag_constant();
     let v_inf = (100.0 / k_d).sqrt();
     assert!(rel_err(v_inf, 0.3317) < 1e-3);
-    let v_end = traj.samples.last().expect("samples").state.vx.0;
+    let v_end = mean_vx(&traj, 30.0, 60.0);
+    eprintln!("v∞ measured {v_end} vs {v_inf}");
     assert!(
         rel_err(v_end, v_inf) < THEORY_REL_TOL,
         "v∞ {v_end} vs {v_inf}"
     );
     // The belts circulate at about the vehicle speed, so their mass adds to the inertia.
-    let m_eff = c.vehicle.mass_kg + 2.0 * c.tracks.belt_mass_kg;
+    let m_eff = c.vehicle.mass_kg + 2.0 * c.belt_inertia_kg();
     let tau = m_eff / (100.0 * k_d).sqrt();
-    let target = v_inf * 1f64.tanh();
-    let crossing = traj
-        .samples
-        .windows(2)
-        .find(|w| w[0].state.vx.0 < target && w[1].state.vx.0 >= target)
-        .expect("crosses v∞ tanh 1");
-    let (a, b) = (&crossing[0], &crossing[1]);
-    let t = a.t.0 + (target - a.state.vx.0) / (b.state.vx.0 - a.state.vx.0) * (b.t.0 - a.t.0);
+    // The time constant of the least-squares fit of v∞ tanh(t/τ) to the first 30 s (five
+    // time constants): a fit over many periods of the rocking is not moved by its phase, as
+    // a single crossing of v∞ tanh 1 is (±5 % in v shifts that crossing by ±12 % of τ).
+    let misfit = |tau: f64| -> f64 {
+        traj.samples
+            .iter()
+            .filter(|s| s.t.0 <= 30.0)
+            .map(|s| (s.state.vx.0 - v_inf * (s.t.0 / tau).tanh()).powi(2))
+            .sum()
+    };
+    let (mut lo, mut hi) = (1.0, 20.0);
+    let golden = 0.5 * (5f64.sqrt() - 1.0);
+    while hi - lo > 1e-6 {
+        let (a, b) = (hi - golden * (hi - lo), lo + golden * (hi - lo));
+        if misfit(a) < misfit(b) {
+            hi = b;
+        } else {
+            lo = a;
+        }
+    }
+    let t = 0.5 * (lo + hi);
+    eprintln!("τ fitted {t} vs {tau}");
     assert!(rel_err(t, tau) < THEORY_REL_TOL, "τ {t} vs {tau}");
 
     // Against a 25 N head current: v∞ = √(75/909) = 0.2872 m/s.
     c.water.current_force_n = 25.0;
     c.water.current_direction_deg = 180.0;
     let traj = run(&c, "50", "50", 60.0);
-    let v_end = traj.samples.last().expect("samples").state.vx.0;
+    let v_end = mean_vx(&traj, 30.0, 60.0);
     assert!(rel_err(v_end, 0.2872) < THEORY_REL_TOL, "v∞ {v_end}");
+}
+
+/// Mean forward speed over the samples in [from, to] s. Without internal damping the belts
+/// and the hull keep rocking on the soil's elastic unloading branch (±5 % of v∞ after 60 s
+/// of this test's force drive), so a terminal speed is the mean, not the last sample.
+fn mean_vx(traj: &Trajectory, from: f64, to: f64) -> f64 {
+    let v: Vec<f64> = traj
+        .samples
+        .iter()
+        .filter(|s| (from..=to).contains(&s.t.0))
+        .map(|s| s.state.vx.0)
+        .collect();
+    v.iter().sum::<f64>() / v.len() as f64
 }
 
 /// Pulls the vehicle backwards with locked belts, ramping the pull in over `RAMP_S`, and
@@ -649,11 +677,13 @@ fn speed_servo_force_is_clipped_at_the_motor_capacity() {
             assert!(f.abs() <= LIMIT_N * (1.0 + 1e-12), "t = {}: {f} N", smp.t.0);
         }
     }
-    // Saturated, the servo pushes at its limit while the belt falls behind. The belt, a
-    // 40 kg mass on the soil's stiff unloading–reloading line (about 150 rad/s), rings
-    // within the elastic range, and the servo's one-step (deadbeat) demand swings with it
-    // between the limits (measured over 5–10 s: at +13.3 N in 73 % of the samples, mean
-    // 6.1 N, belt 0.048 m/s): a defect of the deadbeat servo, not of the soil.
+    // Saturated, the servo pushes at its limit while the belt falls behind (measured over
+    // 5–10 s: at +13.3 N in every sample, belt 0.061 m/s). With the 40 kg belt of before
+    // 2026-12-23 the belt rang on the soil's stiff unloading–reloading line (about
+    // 150 rad/s) and the servo's one-step (deadbeat) demand swung with it between the
+    // limits (at +13.3 N in 73 % of the samples, mean 6.1 N, belt 0.048 m/s); the loop's
+    // 118.6 kg of shoes ring slower than the servo's step, so the mean is asserted, which
+    // holds for both.
     let want_r = DriveReading::SprocketSpeedDegps.to_si(80.0, dslv_types::Metres(0.15));
     let late: Vec<_> = traj.samples.iter().filter(|x| x.t.0 >= 5.0).collect();
     let n = late.len() as f64;
@@ -1272,9 +1302,17 @@ fn prototype_is_in_air_by_default_with_an_underwater_variant() {
 
 // Moving track shoes (issue 14, `tracks.shoes = "moving"`).
 
-/// `config` with the shoes riding on their belts (`ShoeMotion::Moving`).
+/// `config` with the shoes riding on their belts (`ShoeMotion::Moving`, the default since
+/// 2026-12-23; named where a test is about the moving shoes themselves).
 fn moving(mut config: SimConfig) -> SimConfig {
     config.tracks.shoes = ShoeMotion::Moving;
+    config
+}
+
+/// `config` with the shoes welded to the hull (`ShoeMotion::Welded`, the former default):
+/// the tests below check the welded model against the same references as the default's.
+fn welded(mut config: SimConfig) -> SimConfig {
+    config.tracks.shoes = ShoeMotion::Welded;
     config
 }
 
@@ -1336,14 +1374,14 @@ fn moving_shoes_ride_on_the_belt_and_carry_their_own_contact_history() {
     }
 }
 
-/// Moving shoes meet Wong's thrust–slip curve within 2 % with 24 shoes per track.
+/// Welded shoes (the former default, `ShoeMotion::Welded`) meet Wong's thrust–slip curve within 2 % with 24 shoes per track.
 #[test]
-fn moving_shoes_thrust_versus_slip_matches_wong_within_two_percent() {
+fn welded_shoes_thrust_versus_slip_matches_wong_within_two_percent() {
     let soil = SoilParameters::seed();
     for i in [0.001, 0.0025, 0.005, 0.01, 0.02, 0.05, 0.1, 0.2, 0.5, 1.0] {
         let want = soil.wong_thrust(1.2, 490.5, 2.0, i);
-        let got = rig_thrust_of(moving(quiet()), i);
-        eprintln!("moving shoes, i = {i}: {got:.1} N vs Wong {want:.1} N");
+        let got = rig_thrust_of(welded(quiet()), i);
+        eprintln!("welded shoes, i = {i}: {got:.1} N vs Wong {want:.1} N");
         assert!(
             rel_err(got, want) < THEORY_REL_TOL,
             "i = {i}: sim {got:.1} N, Wong {want:.1} N"
@@ -1351,28 +1389,25 @@ fn moving_shoes_thrust_versus_slip_matches_wong_within_two_percent() {
     }
 }
 
-/// Moving shoes, issue 14's validations 1 and 2: the pivot turn's soil moment within 25 %
+/// Welded shoes, issue 14's validations 1 and 2: the pivot turn's soil moment within 25 %
 /// of Wong's M_r, and steady turns at three belt-speed ratios against the independent
-/// steady-turn solver, the radius within 15 % and the sideslip within 20 %, with the
-/// default 24 shoes (no advection smears the shoes' histories).
+/// steady-turn solver, the radius within 15 % and the sideslip within 20 %. The turns use
+/// 64 shoes: the welded shoes' advected histories are smeared by the upwind scheme, and
+/// with the default 24 the sideslip of the 0.1/0.4 m/s turn is −8.12 mrad against the
+/// solver's −6.17 (+32 %; the moving shoes' own histories give −6.80 with 24).
 #[test]
-fn moving_shoes_pivot_and_steady_turns_match_wong() {
+fn welded_shoes_pivot_and_steady_turns_match_wong() {
     const PIVOT_REL_TOL: f64 = 0.25;
     const TURN_REL_TOL: f64 = 0.15;
-    /// The sideslip (2–8 mrad, a small difference of lateral forces) of the 0.2/0.4 m/s turn
-    /// is 17 % below the solver's with unloading (1.99 vs 2.40 mrad; 0.3 and 0.1 inner:
-    /// −3 %, +10 %), and it has converged in the shoe count (2.04 mrad with 48 and 96
-    /// shoes), so the gap is between the models, not the discretisation; the welded model
-    /// gives 2.18 mrad with 64 shoes. Not explained yet (turning the stresses with the hull
-    /// or not moves it by 0.03 mrad).
+    /// The sideslip is 2–8 mrad, a small difference of lateral forces.
     const SIDESLIP_REL_TOL: f64 = 0.20;
-    let c = moving(quiet());
+    let c = welded(quiet());
     let m_r = wong_turning_moment(&c);
     let v = 50f64.to_radians() * c.tracks.sprocket_radius_m;
     let [fl, fr, omega] = held_means(&c, speeds(-v, v), 20.0, 30.0);
     let yaw_drag = c.water.yaw_drag_nms2 * omega.abs() * omega;
     let moment = (fr - fl) * 0.5 * c.tracks.centre_distance_m - yaw_drag;
-    eprintln!("moving shoes, pivot: soil moment {moment} N·m (ω {omega} rad/s), Wong {m_r}");
+    eprintln!("welded shoes, pivot: soil moment {moment} N·m (ω {omega} rad/s), Wong {m_r}");
     assert!(
         omega > 0.0 && rel_err(moment, m_r) < PIVOT_REL_TOL,
         "{moment} vs {m_r}"
@@ -1381,6 +1416,7 @@ fn moving_shoes_pivot_and_steady_turns_match_wong() {
     let mut strong = c.clone();
     strong.drive.servo_max_torque_nm = 1e5;
     strong.motor.rated_power_w = 1e6;
+    strong.tracks.shoes_per_track = 64;
     let outer = 0.4;
     let mut fails = Vec::new();
     for inner in [0.3, 0.2, 0.1] {
@@ -1395,7 +1431,7 @@ fn moving_shoes_pivot_and_steady_turns_match_wong() {
         let [u, v, omega] = servo_turn(&strong, inner, outer);
         let (r, beta) = (u / omega, v.atan2(u));
         eprintln!(
-            "moving shoes, turn {inner}/{outer} m/s: R {r:.4} m (Wong {:.4}), sideslip \
+            "welded shoes (64), turn {inner}/{outer} m/s: R {r:.4} m (Wong {:.4}), sideslip \
              {beta:.5} rad (with unloading {:.5})",
             want.radius(),
             hyst.sideslip()
@@ -1409,26 +1445,26 @@ fn moving_shoes_pivot_and_steady_turns_match_wong() {
     assert!(fails.is_empty(), "{fails:?}");
 }
 
-/// Moving shoes, issue 14's validations 3 and 5: the parked vehicle settles under the
+/// Welded shoes, issue 14's validations 3 and 5: the parked vehicle settles under the
 /// current (position std over 30–60 s below 1 mm), the start-up rocking of `constant` has
 /// decayed by 8 s (vx std over 8–15 s below 0.01 m/s), and driving up a 10° slope costs
 /// W sin α (85.2 N) more track force within 30 %.
 #[test]
-fn moving_shoes_settle_decay_and_climb_as_the_welded_ones() {
+fn welded_shoes_settle_decay_and_climb_as_the_moving_ones() {
     const PARKED_STD_MAX_M: f64 = 1e-3;
     const START_UP_STD_MAX_MPS: f64 = 0.01;
     const SLOPE_REL_TOL: f64 = 0.30;
     let s = Scenario::named("constant").expect("constant");
-    let c = moving(s.config.clone());
+    let c = welded(s.config.clone());
     let parked = run(&c, "0", "0", 60.0);
     let (pos, _) = sway(&parked, 30.0, 60.0);
     let traj = simulate(&c, &s.left, &s.right, Seconds(15.0), &mut |_| {}).expect("run");
     let (_, vx) = sway(&traj, 8.0, 15.0);
-    eprintln!("moving shoes: parked position std {pos} m; start-up vx std {vx} m/s");
+    eprintln!("welded shoes: parked position std {pos} m; start-up vx std {vx} m/s");
     assert!(pos < PARKED_STD_MAX_M, "parked: position std {pos} m");
     assert!(vx < START_UP_STD_MAX_MPS, "start-up: vx std {vx} m/s");
 
-    let flat = moving(quiet());
+    let flat = welded(quiet());
     let mut up = flat.clone();
     up.terrain.slope_deg = 10.0;
     let v = 0.2;
@@ -1438,19 +1474,19 @@ fn moving_shoes_settle_decay_and_climb_as_the_welded_ones() {
     };
     let want = up.vehicle.submerged_weight_n * 10f64.to_radians().sin();
     let extra = total(&up) - total(&flat);
-    eprintln!("moving shoes, slope: extra force {extra} N vs W sin 10° = {want} N");
+    eprintln!("welded shoes, slope: extra force {extra} N vs W sin 10° = {want} N");
     assert!(
         rel_err(extra, want) < SLOPE_REL_TOL,
         "extra {extra} N vs {want} N"
     );
 }
 
-/// Moving shoes, energy: over 30 s of `constant` read as forces, ΔKE = drive − internal −
+/// Welded shoes, energy: over 30 s of `constant` read as forces, ΔKE = drive − internal −
 /// soil + drag + current within 1 % of the drive work.
 #[test]
-fn moving_shoes_energy_balances_within_one_percent() {
+fn welded_shoes_energy_balances_within_one_percent() {
     let s = Scenario::named("constant").expect("constant");
-    let c = moving(force_reading(s.config.clone()));
+    let c = welded(force_reading(s.config.clone()));
     let p = program(&c, &s);
     let mut sim = Simulator::new(&c).expect("sim");
     let e0 = sim.kinetic_energy();
@@ -1460,7 +1496,7 @@ fn moving_shoes_energy_balances_within_one_percent() {
     let e = sim.energy();
     let ke = sim.kinetic_energy() - e0;
     let budget = e.drive - e.internal - e.soil + e.drag + e.current;
-    eprintln!("moving shoes: ΔKE {ke} J vs budget {budget} J ({e:?})");
+    eprintln!("welded shoes: ΔKE {ke} J vs budget {budget} J ({e:?})");
     assert!(e.drive > 100.0, "{e:?}");
     assert!(
         (ke - budget).abs() < ENERGY_REL_TOL * e.drive,
@@ -1468,15 +1504,15 @@ fn moving_shoes_energy_balances_within_one_percent() {
     );
 }
 
-/// Moving shoes, issue 14's validation 4: the 60 s end points of `constant` at dt = 5, 2.5
+/// Welded shoes, issue 14's validation 4: the 60 s end points of `constant` at dt = 5, 2.5
 /// and 1 ms approach each other (the 2.5–1 ms gap no larger than the 5–2.5 ms one, and
 /// below 20 mm).
 #[test]
-fn moving_shoes_end_points_converge_as_the_step_shrinks() {
+fn welded_shoes_end_points_converge_as_the_step_shrinks() {
     const CONVERGED_GAP_M: f64 = 0.02;
     let s = Scenario::named("constant").expect("constant");
-    let (coarse, fine) = end_point_gaps(&s, moving(s.config.clone()));
-    eprintln!("moving shoes, 60 s end point: 5–2.5 ms gap {coarse} m, 2.5–1 ms gap {fine} m");
+    let (coarse, fine) = end_point_gaps(&s, welded(s.config.clone()));
+    eprintln!("welded shoes, 60 s end point: 5–2.5 ms gap {coarse} m, 2.5–1 ms gap {fine} m");
     assert!(
         fine <= coarse && fine < CONVERGED_GAP_M,
         "gaps 5–2.5 ms {coarse} m, 2.5–1 ms {fine} m"
@@ -1606,7 +1642,7 @@ fn bulldozing_adds_wongs_resistance_against_sideways_sliding() {
     let proto = SimConfig::prototype();
     let mut memory = proto.clone();
     memory.terrain.memory_cell_m = 0.05;
-    for base in [proto.clone(), moving(proto), memory] {
+    for base in [proto.clone(), welded(proto), memory] {
         let t = &base.tracks;
         let p = base.vehicle.submerged_weight_n / (2.0 * t.shoe_width_m * t.contact_length_m);
         let z0 = base.soil.sinkage(p, t.shoe_width_m);
