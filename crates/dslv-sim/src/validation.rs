@@ -345,9 +345,11 @@ fn servo_turn(config: &SimConfig, left: f64, right: f64) -> [f64; 3] {
 /// analysis (stress against the local sliding velocity); the sideslip atan(v/u), a small
 /// difference of lateral forces (2–8 mrad), against the same analysis with each element's
 /// stress following Wong's unloading–reloading rule through the contact (the simulator's
-/// soil law; the classical analysis differs from both by 30–150 % there). The sideslip needs
-/// 64 shoes per track to resolve (24 shoes: 4 %, 20 %, 32 % off; 64: 0.4 %, 9 %, 11 %;
-/// 128: 10 %, 8 %), so these runs use 64. With the shear against the sliding velocity the
+/// soil law; the classical analysis differs from both by 30–150 % there). The sideslip is
+/// checked with 64 shoes per track: with the default moving shoes it is −3 %, −17 %, +10 %
+/// off with 24 and −2.2 %, −14.2 %, +8.3 % with 64 (the middle turn's gap has converged in
+/// the shoe count: 2.04 mrad with 48 and 96 against the solver's 2.40, not explained); the
+/// welded shoes need 64 (24: 4 %, 20 %, 32 % off; 64: 0.4 %, 9 %, 11 %). With the shear against the sliding velocity the
 /// turn never reaches the kinematic radius (B/2)(V_o + V_i)/(V_o − V_i), not even on a stiff,
 /// strong soil (the last case): the moment balance needs a fixed longitudinal slip length
 /// (docs/simulator.md).
