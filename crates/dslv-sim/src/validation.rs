@@ -346,13 +346,14 @@ fn servo_turn(config: &SimConfig, left: f64, right: f64) -> [f64; 3] {
 /// difference of lateral forces (2–8 mrad), against the same analysis with each element's
 /// stress following Wong's unloading–reloading rule through the contact (the simulator's
 /// soil law; the classical analysis differs from both by 30–150 % there). The sideslip is
-/// checked with 64 shoes per track: with the default moving shoes it is −3 %, −17 %, +10 %
-/// off with 24 and −2.2 %, −14.2 %, +8.3 % with 64 (the middle turn's gap has converged in
-/// the shoe count: 2.04 mrad with 48 and 96 against the solver's 2.40, not explained); the
-/// welded shoes need 64 (24: 4 %, 20 %, 32 % off; 64: 0.4 %, 9 %, 11 %). With the shear against the sliding velocity the
-/// turn never reaches the kinematic radius (B/2)(V_o + V_i)/(V_o − V_i), not even on a stiff,
-/// strong soil (the last case): the moment balance needs a fixed longitudinal slip length
-/// (docs/simulator.md).
+/// checked at dt = 1 ms with the default 24 (moving) shoes: it converges to the solver's at
+/// first order in the step (the 0.2/0.4 m/s turn: 1.99, 2.23, 2.35, 2.37 mrad at 5, 2.5, 1,
+/// 0.5 ms against 2.40; the same with 64 shoes), so at the default 5 ms it is 3 %, 17 %,
+/// 10 % off and at 1 ms 0.6 %, 2.2 %, 1.2 %; each turn's sideslip gap must shrink from
+/// 5 ms to 1 ms. The radius is checked at both steps. With the shear against the sliding
+/// velocity the turn never reaches the kinematic radius (B/2)(V_o + V_i)/(V_o − V_i), not
+/// even on a stiff, strong soil (the last case): the moment balance needs a fixed
+/// longitudinal slip length (docs/simulator.md).
 #[test]
 fn steady_turns_match_an_independent_solution_of_wongs_skid_steering() {
     /// Issue 14's tolerance on radius and sideslip.
@@ -363,17 +364,20 @@ fn steady_turns_match_an_independent_solution_of_wongs_skid_steering() {
     strong.drive.servo_max_torque_nm = 1e5;
     strong.motor.rated_power_w = 1e6;
     let mut fine = strong.clone();
-    fine.tracks.shoes_per_track = 64;
+    fine.integration.dt_ms = 1.0;
     let mut stiff = strong.clone();
     stiff.soil.cohesion_pa = 50e3;
     stiff.soil.shear_modulus_m = 0.005;
     let outer = 0.4;
     let mut fails = Vec::new();
+    let (mut coarse_gaps, mut fine_gaps) = (Vec::new(), Vec::new());
     for (c, inner, check_sideslip) in [
+        (&strong, 0.3, false),
+        (&strong, 0.2, false),
+        (&strong, 0.1, false),
         (&fine, 0.3, true),
         (&fine, 0.2, true),
         (&fine, 0.1, true),
-        (&strong, 0.2, false),
         (&stiff, 0.2, false),
     ] {
         let classic = turn_problem(c, [inner, outer]);
@@ -387,25 +391,42 @@ fn steady_turns_match_an_independent_solution_of_wongs_skid_steering() {
         let [u, v, omega] = servo_turn(c, inner, outer);
         let (r, beta) = (u / omega, v.atan2(u));
         let kinematic = 0.5 * c.tracks.centre_distance_m * (outer + inner) / (outer - inner);
+        let gap = rel_err(beta, hyst.sideslip());
+        if std::ptr::eq(c, &strong) {
+            coarse_gaps.push((inner, gap));
+        } else if check_sideslip {
+            fine_gaps.push((inner, gap));
+        }
         eprintln!(
-            "turn {inner}/{outer} m/s, {} shoes, c = {} Pa: R {r:.4} m (Wong {:.4}, with \
-             unloading {:.4}, kinematic {kinematic:.4}), sideslip {beta:.5} rad (Wong {:.5}, \
-             with unloading {:.5})",
+            "turn {inner}/{outer} m/s, {} shoes, dt {} ms, c = {} Pa: R {r:.4} m (Wong {:.4}, \
+             with unloading {:.4}, kinematic {kinematic:.4}), sideslip {beta:.5} rad (Wong \
+             {:.5}, with unloading {:.5}: {:+.1} %)",
             c.tracks.shoes_per_track,
+            c.integration.dt_ms,
             c.soil.cohesion_pa,
             want.radius(),
             hyst.radius(),
             want.sideslip(),
-            hyst.sideslip()
+            hyst.sideslip(),
+            100.0 * (beta / hyst.sideslip() - 1.0)
         );
         if rel_err(r, want.radius()) > TURN_REL_TOL
-            || (check_sideslip && rel_err(beta, hyst.sideslip()) > TURN_REL_TOL)
+            || (check_sideslip && gap > TURN_REL_TOL)
             || r < kinematic * 1.1
         {
-            fails.push((inner, c.tracks.shoes_per_track, r, beta, want, hyst));
+            fails.push((inner, c.integration.dt_ms, r, beta, want, hyst));
         }
     }
     assert!(fails.is_empty(), "{fails:?}");
+    // The sideslip converges in the step: each turn's gap to the solver is smaller at 1 ms
+    // than at the default 5 ms.
+    assert_eq!(coarse_gaps.len(), fine_gaps.len());
+    for ((inner, coarse), (_, fine)) in coarse_gaps.iter().zip(&fine_gaps) {
+        assert!(
+            fine < coarse,
+            "turn {inner}/{outer}: sideslip gap {fine} at 1 ms, {coarse} at 5 ms"
+        );
+    }
 }
 
 #[test]
