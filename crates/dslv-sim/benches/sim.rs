@@ -45,7 +45,7 @@ fn one_step(c: &mut Criterion) {
         b.iter(|| sim.step(black_box(speeds)).expect("step"))
     });
     // The same with the shoes welded to the hull (`tracks.shoes = "welded"`, the default
-    // until 2026-12-23; the default rides them on their belts).
+    // until commit 1789cb6; the default rides them on their belts).
     let mut welded = config.clone();
     welded.tracks.shoes = ShoeMotion::Welded;
     let mut sim = Simulator::new(&welded).expect("welded shoes");

@@ -72,7 +72,7 @@ pub struct TrackParameters {
     /// belt). Default unset: the inertia comes from the bodies
     /// ([`SimConfig::belt_inertia_kg`]), the closed loop's shoes plus
     /// `tracks.rotating_mass_kg` plus the motor rotor `motor.rotor_inertia_kgm2` reflected
-    /// through the reducer. Trajectory files written before 2026-12-23 record 40 (5 for the
+    /// through the reducer. Trajectory files written before commit 1789cb6 record 40 (5 for the
     /// prototypes), so they re-simulate as they were.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub belt_mass_kg: Option<f64>,
@@ -137,7 +137,7 @@ impl Default for TrackParameters {
 pub enum ShoeMotion {
     /// The shoes are fixed to the hull at evenly spaced stations; the belt's shear history
     /// is carried past them by an upwind advection of a per-station state. The default
-    /// until 2026-12-23 (`configs/vehicle/welded_shoes.toml`).
+    /// until commit 1789cb6 (`configs/vehicle/welded_shoes.toml`).
     Welded,
     /// The shoes ride on their belt: each track's shoe bodies move along the hull's x axis
     /// at the belt speed; a shoe that leaves the contact at one end re-enters at the other

@@ -702,7 +702,7 @@ fn speed_servo_force_is_clipped_at_the_motor_capacity() {
     }
     // Saturated, the servo pushes at its limit while the belt falls behind (measured over
     // 5–10 s: at +13.3 N in every sample, belt 0.061 m/s). With the 40 kg belt of before
-    // 2026-12-23 the belt rang on the soil's stiff unloading–reloading line (about
+    // commit 1789cb6 the belt rang on the soil's stiff unloading–reloading line (about
     // 150 rad/s) and the servo's one-step (deadbeat) demand swung with it between the
     // limits (at +13.3 N in 73 % of the samples, mean 6.1 N, belt 0.048 m/s); the loop's
     // 118.6 kg of shoes ring slower than the servo's step, so the mean is asserted, which
@@ -1326,7 +1326,7 @@ fn prototype_is_in_air_by_default_with_an_underwater_variant() {
 // Moving track shoes (issue 14, `tracks.shoes = "moving"`).
 
 /// `config` with the shoes riding on their belts (`ShoeMotion::Moving`, the default since
-/// 2026-12-23; named where a test is about the moving shoes themselves).
+/// commit 1789cb6; named where a test is about the moving shoes themselves).
 fn moving(mut config: SimConfig) -> SimConfig {
     config.tracks.shoes = ShoeMotion::Moving;
     config
