@@ -7,17 +7,25 @@
 //! The dual has 2l variables β = (α, α*):
 //! min ½βᵀQβ + pᵀβ subject to Σ s_t β_t = 0 and 0 ≤ β_t ≤ C, with s_t = +1, p_t = ε − y_t for
 //! t < l and s_t = −1, p_t = ε + y_t for the second half, and Q_tu = s_t s_u K(t mod l, u mod l).
-//! The solver never forms Q or a 2l-long column: it reads the l × l kernel by sample index
-//! and applies the signs, G_t += s_t (s_i Δβ_i K(i', t') + s_j Δβ_j K(j', t')). Arrays stay
-//! in natural order (α half, then α* half), so every scan is a contiguous, vectorisable
-//! loop over both halves with the kernel row read straight, no gather.
+//! The solver never forms Q: it reads the l × l kernel by sample index and applies the
+//! signs.
 //!
-//! LIBSVM keeps its active set as a prefix of a permutation: shrinking moves a removable
-//! variable behind the prefix by exchanging it with the last active variable that stays,
-//! and its scans break ties towards the later entry of that permutation. Exact ties are
-//! common (after a two-variable step both variables often sit at the same violation), so
-//! the same permutation is kept here as bookkeeping and consulted only to break ties; on
-//! the same kernel values both solvers then take the same steps and reach the same
+//! **Layout.** Every per-variable array is stored in *scan order*, a permutation of the 2l
+//! variables whose first `n_active` entries are the active set. Shrinking moves a removable
+//! variable behind the active prefix by exchanging all its entries with those of the last
+//! active variable that stays (LIBSVM's rule). So the working-set scans, the shrinking test
+//! and the gradient update are contiguous, vectorisable loops over `[0, n_active)`, however
+//! few variables are active, with no mask over the inactive ones and no index indirection.
+//! The only indirection left is the kernel: each iteration copies the two rows it uses into
+//! scan order once (`sample[k]` is the kernel row index of position k).
+//!
+//! **Identical steps to LIBSVM.** LIBSVM's scans break ties towards the later position of
+//! the same permutation, and exact ties are common (after a two-variable step both
+//! variables often sit at the same violation); here the position *is* the array index, so
+//! the rule is "the last index holding the extreme value". The solver stores s_t G_t rather
+//! than G_t (and s_t Ḡ_t, s_t p_t): negation is exact in IEEE arithmetic and commutes with
+//! rounding, so every value equals the sign times LIBSVM's, while the scans need no sign
+//! multiply. On the same kernel values both solvers take the same steps and reach the same
 //! solution, not merely solutions within the tolerance of each other.
 
 use crate::kernel::KernelMatrix;
@@ -50,41 +58,48 @@ pub(crate) struct SmoSolution {
     pub objective: f64,
 }
 
+/// Solver state. Every `Vec` below except the scratch rows is indexed by scan position
+/// (2l long) and permuted together by [`Smo::swap`].
 struct Smo<'k, 'a> {
     km: &'k mut KernelMatrix<'a>,
     l: usize,
     c: f64,
     tol: f64,
-    /// β = (α, α*), 2l.
+    /// h = s G: the sign times the gradient of the dual.
+    h: Vec<f64>,
+    /// β.
     beta: Vec<f64>,
-    /// ∇f(β), 2l.
-    g: Vec<f64>,
-    /// Ḡ_t = C Σ_{u at upper bound} Q_tu, 2l.
-    gbar: Vec<f64>,
-    /// Linear term p, 2l.
-    p: Vec<f64>,
-    /// 1.0 for variables in the active set, 0.0 otherwise, 2l (a float mask keeps the
-    /// scans vectorisable).
-    active: Vec<f64>,
-    /// 0.0 where the variable is active and in I_up (β < C on the α half, β > 0 on the
-    /// α* half), −∞ otherwise, 2l: −s_t G_t + up_t is the selection's value with the
-    /// excluded variables at −∞, by one vectorisable add.
+    /// s Ḡ, with Ḡ_t = C Σ_{u at upper bound} Q_tu.
+    hbar: Vec<f64>,
+    /// s p (p the linear term).
+    hp: Vec<f64>,
+    /// s: +1.0 on the α half, −1.0 on the α* half.
+    sign: Vec<f64>,
+    /// 0.0 where the variable is in I_up (β < C on the α half, β > 0 on the α* half), −∞
+    /// otherwise: −h + up is the i-selection's value with the excluded variables at −∞, by
+    /// one vectorisable add.
     up: Vec<f64>,
-    /// 1.0 where the variable is active and in I_low, 0.0 otherwise, 2l.
+    /// 1.0 where the variable is in I_low, 0.0 otherwise.
     low: Vec<f64>,
-    /// Scan order: variable at each position; the first `n_active` are the active set.
-    perm: Vec<u32>,
-    /// Position of each variable in `perm`, as f64 (exact below 2^53) so the fused
-    /// selection scans track it in the same vector lanes as the values.
-    pos: Vec<f64>,
+    /// K(m, m) of the variable's sample m.
+    qd: Vec<f64>,
+    /// The variable's sample (kernel row index), t mod l.
+    sample: Vec<u32>,
+    /// The variable's index in natural order (α half then α* half).
+    var: Vec<u32>,
     n_active: usize,
-    /// Below this many active variables the scans and the gradient update walk the
-    /// active prefix of `perm` (a gather) instead of all 2l entries (a contiguous sweep).
-    sparse_below: usize,
+    /// Whether the scan order is still the identity (no shrink has exchanged variables),
+    /// so the scans read the stored kernel rows in place (each half of the prefix against
+    /// the row as it is) instead of a gathered copy. Until the first shrink that swaps,
+    /// which is every iteration of a short solve, this saves the two copies.
+    natural: bool,
     unshrunk: bool,
-    /// Scratch, 2l each.
+    /// Scratch, 2l each: the selection's values (two arrays), and the kernel rows of the
+    /// working pair gathered into scan order (valid on the active prefix).
     vals: Vec<f64>,
     vals2: Vec<f64>,
+    ki: Vec<f64>,
+    kj: Vec<f64>,
 }
 
 /// Accumulator lanes of the reductions (8 f64: one AVX-512 register, two AVX2 or four
@@ -124,51 +139,115 @@ fn min_of(v: &[f64]) -> f64 {
         .fold(f64::INFINITY, |m, &x| if x < m { x } else { m })
 }
 
-/// The largest scan position `pos[t]` among the entries with `vals[t] == target`, or −1:
-/// the variable holding `target` that comes last in scan order is `perm[that]`. One
-/// vectorised pass (a select and a max per entry).
+/// The last index of `v` holding `target` (which must occur): LIBSVM's tie rule, the
+/// later scan position wins. Searched backwards a block of `LANES` at a time (one
+/// vectorised compare per block), so it stops as soon as the block is found.
 #[inline(always)]
-fn last_position(vals: &[f64], pos: &[f64], target: f64) -> f64 {
-    let mut acc = [-1.0f64; LANES];
-    let n = vals.len().min(pos.len());
-    let (vals, pos) = (&vals[..n], &pos[..n]);
-    let vc = vals.chunks_exact(LANES);
-    let (vrest, prest) = (vc.remainder(), &pos[n - n % LANES..]);
-    for (v, p) in vc.zip(pos.chunks_exact(LANES)) {
-        for ((a, &x), &q) in acc.iter_mut().zip(v).zip(p) {
-            let q = if x == target { q } else { -1.0 };
-            *a = if q > *a { q } else { *a };
-        }
+fn last_index(v: &[f64], target: f64) -> usize {
+    let full = v.len() - v.len() % LANES;
+    if let Some(k) = v[full..].iter().rposition(|&x| x == target) {
+        return full + k;
     }
-    let mut best = acc.iter().fold(-1.0f64, |m, &x| if x > m { x } else { m });
-    for (&x, &q) in vrest.iter().zip(prest) {
-        if x == target && q > best {
-            best = q;
+    let mut end = full;
+    for ch in v[..full].chunks_exact(LANES).rev() {
+        let start = end - LANES;
+        if ch.iter().fold(false, |hit, &x| hit | (x == target))
+            && let Some(k) = ch.iter().rposition(|&x| x == target)
+        {
+            return start + k;
         }
+        end = start;
     }
-    best
+    debug_assert!(false, "last_index: target not present");
+    0
 }
 
-/// A gathered element costs about three contiguous ones (the index load and the scattered
-/// reads of G, the flags and the kernel row defeat vectorisation), so the active prefix is
-/// walked once shrinking has left fewer than a quarter of the 2l variables active. Both
-/// walks compute the same values and break ties the same way, so the switch changes the
-/// time of an iteration, never its result.
-const SPARSE_FRACTION: usize = 4;
+/// `out[k] = row[idx[k]]` in f64: a kernel row copied into scan order, once per row and
+/// iteration, so the scans that read it are contiguous.
+#[inline(always)]
+fn gather(row: &[f32], idx: &[u32], out: &mut [f64]) {
+    for (o, &t) in out.iter_mut().zip(idx) {
+        *o = f64::from(row[t as usize]);
+    }
+}
+
+/// The j-selection's values over one stretch of the active prefix: `obj[k]` = −b²/ā
+/// (+∞ where the entry is not a candidate), `low_h[k]` = s_t G_t on I_low (−∞ elsewhere),
+/// reduced afterwards by `min_of` / `max_of` (one plain element-wise loop vectorises;
+/// keeping the reductions in the same loop did not). Generic over the kernel values' type
+/// so the same code reads a stored f32 row directly (scan order still natural) or a
+/// gathered f64 copy; both convert the same f32 to the same f64.
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn scan_j<K: Copy + Into<f64>>(
+    h: &[f64],
+    low: &[f64],
+    qd: &[f64],
+    kr: &[K],
+    obj: &mut [f64],
+    low_h: &mut [f64],
+    qd_i: f64,
+    gmax: f64,
+) {
+    let n = obj.len();
+    let (h, low, qd, kr, low_h) = (&h[..n], &low[..n], &qd[..n], &kr[..n], &mut low_h[..n]);
+    for k in 0..n {
+        let is_low = low[k] > 0.0;
+        let a = qd_i + qd[k] - 2.0 * kr[k].into();
+        let a = if a > 0.0 { a } else { TAU };
+        let hk = h[k];
+        let gd = gmax + hk;
+        let o = -(gd * gd) / a;
+        // `&`, not `&&`: no short-circuit, so this is a select.
+        obj[k] = if is_low & (gd > 0.0) {
+            o
+        } else {
+            f64::INFINITY
+        };
+        low_h[k] = if is_low { hk } else { f64::NEG_INFINITY };
+    }
+}
+
+/// h_k += K_i,k a + K_j,k b over one stretch of the active prefix (see `scan_j` for the
+/// generic kernel type).
+#[inline(always)]
+fn add_step<K: Copy + Into<f64>>(h: &mut [f64], ki: &[K], kj: &[K], a: f64, b: f64) {
+    let n = h.len();
+    for ((hk, &x), &z) in h.iter_mut().zip(&ki[..n]).zip(&kj[..n]) {
+        *hk += x.into() * a + z.into() * b;
+    }
+}
 
 #[cfg(test)]
 thread_local! {
-    /// Tests force one walk or the other (`Some(0)`: always contiguous; `Some(usize::MAX)`:
-    /// always gathered) to check that they agree bit for bit.
-    static SPARSE_BELOW_OVERRIDE: std::cell::Cell<Option<usize>> = const { std::cell::Cell::new(None) };
+    /// Tests make the solver gather kernel rows from the first iteration, as if the scan
+    /// order were already permuted, to check that both ways of reading a row agree bit
+    /// for bit.
+    static ALWAYS_GATHER: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
 }
 
-fn sparse_below(n: usize) -> usize {
+/// Whether the solver may read kernel rows in place while the scan order is natural.
+fn read_rows_in_place() -> bool {
     #[cfg(test)]
-    if let Some(v) = SPARSE_BELOW_OVERRIDE.with(std::cell::Cell::get) {
-        return v;
+    if ALWAYS_GATHER.with(std::cell::Cell::get) {
+        return false;
     }
-    n / SPARSE_FRACTION
+    true
+}
+
+/// I_up / I_low flags of a variable with sign `s` at `b` (see `Smo::up`, `Smo::low`).
+#[inline(always)]
+fn flags(s: f64, b: f64, c: f64) -> (f64, f64) {
+    let (below, above) = (b < c, b > 0.0);
+    let (up, low) = if s > 0.0 {
+        (below, above)
+    } else {
+        (above, below)
+    };
+    (
+        if up { 0.0 } else { f64::NEG_INFINITY },
+        f64::from(u8::from(low)),
+    )
 }
 
 /// Solves the ε-SVR dual on `km` (l × l).
@@ -186,104 +265,128 @@ pub(crate) fn solve(km: &mut KernelMatrix<'_>, prob: SmoProblem<'_>) -> SmoSolut
         }
         None => vec![0.0; n],
     };
+    // G and Ḡ in natural order (the scan order starts as the identity).
+    let (g, gbar) = init_gradient(km, &beta, &p, prob.c);
+    let sign: Vec<f64> = (0..n).map(|t| if t < l { 1.0 } else { -1.0 }).collect();
+    let times = |v: &[f64]| -> Vec<f64> { v.iter().zip(&sign).map(|(x, s)| s * x).collect() };
+    let qd: Vec<f64> = (0..n).map(|t| km.diag()[t % l]).collect();
     let mut s = Smo {
-        km,
         l,
         c: prob.c,
         tol: prob.tolerance,
-        g: p.clone(),
-        gbar: vec![0.0; n],
-        p,
-        beta,
-        active: vec![1.0; n],
+        h: times(&g),
+        hbar: times(&gbar),
+        hp: times(&p),
         up: vec![0.0; n],
         low: vec![0.0; n],
-        perm: (0..n as u32).collect(),
-        pos: (0..n).map(|t| t as f64).collect(),
+        qd,
+        sample: (0..n).map(|t| (t % l) as u32).collect(),
+        var: (0..n as u32).collect(),
         n_active: n,
-        sparse_below: sparse_below(n),
+        natural: read_rows_in_place(),
         unshrunk: false,
         vals: vec![0.0; n],
         vals2: vec![0.0; n],
+        ki: vec![0.0; n],
+        kj: vec![0.0; n],
+        sign,
+        beta,
+        km,
     };
-    s.refresh_all_flags();
-    s.init_gradient();
+    for k in 0..n {
+        s.refresh_flags(k);
+    }
     let max_iter = prob
         .max_iterations
         .unwrap_or_else(|| (100usize.saturating_mul(n)).max(10_000_000));
     let (iterations, converged) = s.run(prob.shrinking, max_iter);
     let rho = s.rho();
-    let objective = s
-        .perm
-        .iter()
-        .map(|&t| {
-            let t = t as usize;
-            s.beta[t] * (s.g[t] + s.p[t])
-        })
-        .sum::<f64>()
-        / 2.0;
+    // Back to natural order; G = s h, p = s hp exactly. The objective sums in scan order,
+    // as LIBSVM does.
+    let mut beta = vec![0.0; n];
+    let mut grad = vec![0.0; n];
+    let mut objective = 0.0;
+    for k in 0..n {
+        let t = s.var[k] as usize;
+        let (gk, pk) = (s.sign[k] * s.h[k], s.sign[k] * s.hp[k]);
+        objective += s.beta[k] * (gk + pk);
+        beta[t] = s.beta[k];
+        grad[t] = gk;
+    }
     SmoSolution {
-        beta: s.beta,
-        grad: s.g,
+        beta,
+        grad,
         rho,
         iterations,
         converged,
-        objective,
+        objective: objective / 2.0,
     }
 }
 
+/// G = p + Qβ and Ḡ in natural order (from a non-zero start; G = p, Ḡ = 0 at β = 0).
+fn init_gradient(
+    km: &mut KernelMatrix<'_>,
+    beta: &[f64],
+    p: &[f64],
+    c: f64,
+) -> (Vec<f64>, Vec<f64>) {
+    let l = p.len() / 2;
+    let mut g = p.to_vec();
+    let mut gbar = vec![0.0; 2 * l];
+    if beta.iter().all(|&b| b == 0.0) {
+        return (g, gbar);
+    }
+    let mut u = vec![0.0; l];
+    let mut w = vec![0.0; l];
+    for m in 0..l {
+        let (a, b) = (beta[m], beta[l + m]);
+        if a == 0.0 && b == 0.0 {
+            continue;
+        }
+        let coef = a - b;
+        let ub = f64::from(u8::from(a >= c)) - f64::from(u8::from(b >= c));
+        km.ensure(m);
+        let k = km.row(m);
+        for ((ut, wt), &kt) in u.iter_mut().zip(w.iter_mut()).zip(k) {
+            let kt = f64::from(kt);
+            *ut += coef * kt;
+            *wt += ub * c * kt;
+        }
+    }
+    for t in 0..l {
+        g[t] += u[t];
+        g[l + t] -= u[t];
+        gbar[t] = w[t];
+        gbar[l + t] = -w[t];
+    }
+    (g, gbar)
+}
+
 impl Smo<'_, '_> {
-    /// Recomputes the I_up / I_low flags of variable `t` from β and the active set.
+    /// Recomputes the I_up / I_low flags at position `k` from β. They depend on β alone
+    /// (not on the active set, since the scans stop at `n_active`), so they move with the
+    /// variable when shrinking swaps it and need no refresh on (un)shrinking.
     #[inline(always)]
-    fn refresh_flags(&mut self, t: usize) {
-        let b = self.beta[t];
-        let active = self.active[t] > 0.0;
-        let (below, above) = (b < self.c, b > 0.0);
-        let (up, low) = if t < self.l {
-            (below, above)
-        } else {
-            (above, below)
-        };
-        self.up[t] = if active & up { 0.0 } else { f64::NEG_INFINITY };
-        self.low[t] = f64::from(u8::from(active & low));
+    fn refresh_flags(&mut self, k: usize) {
+        (self.up[k], self.low[k]) = flags(self.sign[k], self.beta[k], self.c);
     }
 
-    #[inline(always)]
-    fn refresh_all_flags(&mut self) {
-        for t in 0..2 * self.l {
-            self.refresh_flags(t);
-        }
+    /// Exchanges the variables at positions `a` and `b` in every per-variable array.
+    fn swap(&mut self, a: usize, b: usize) {
+        self.natural = false;
+        self.h.swap(a, b);
+        self.beta.swap(a, b);
+        self.hbar.swap(a, b);
+        self.hp.swap(a, b);
+        self.sign.swap(a, b);
+        self.up.swap(a, b);
+        self.low.swap(a, b);
+        self.qd.swap(a, b);
+        self.sample.swap(a, b);
+        self.var.swap(a, b);
     }
 
-    /// G = p + Qβ and Ḡ from a non-zero start.
-    fn init_gradient(&mut self) {
-        let l = self.l;
-        let mut u = vec![0.0; l];
-        let mut w = vec![0.0; l];
-        for m in 0..l {
-            let (a, b) = (self.beta[m], self.beta[l + m]);
-            if a == 0.0 && b == 0.0 {
-                continue;
-            }
-            let coef = a - b;
-            let ub = f64::from(u8::from(a >= self.c)) - f64::from(u8::from(b >= self.c));
-            self.km.ensure(m);
-            let k = self.km.row(m);
-            for ((ut, wt), &kt) in u.iter_mut().zip(w.iter_mut()).zip(k) {
-                let kt = f64::from(kt);
-                *ut += coef * kt;
-                *wt += ub * self.c * kt;
-            }
-        }
-        for t in 0..l {
-            self.g[t] += u[t];
-            self.g[l + t] -= u[t];
-            self.gbar[t] = w[t];
-            self.gbar[l + t] = -w[t];
-        }
-    }
-
-    /// At β = 0 (every variable active, G = p) the maximal violation is
+    /// At β = 0 (every variable active, h = s p) the maximal violation is
     /// max_t(y_t − ε) + max_t(−y_t − ε) = range(y) − 2ε, read off the gradient without any
     /// kernel row: when it is below the tolerance (a tube wider than the targets' spread),
     /// zero is the solution and the fit needs no kernel row at all. The same values and
@@ -293,9 +396,10 @@ impl Smo<'_, '_> {
         if self.n_active != 2 * l || self.beta.iter().any(|&b| b != 0.0) {
             return false;
         }
-        let (gp, gn) = self.g.split_at(l);
-        let gmax = gp.iter().fold(f64::NEG_INFINITY, |m, &g| m.max(-g));
-        let gmax2 = gn.iter().fold(f64::NEG_INFINITY, |m, &g| m.max(-g));
+        // The scan order is still the identity: α half, then α* half.
+        let (hp, hn) = self.h.split_at(l);
+        let gmax = hp.iter().fold(f64::NEG_INFINITY, |m, &h| m.max(-h));
+        let gmax2 = hn.iter().fold(f64::NEG_INFINITY, |m, &h| m.max(h));
         gmax + gmax2 < self.tol
     }
 
@@ -341,7 +445,7 @@ impl Smo<'_, '_> {
                 Some(ij) => ij,
                 None => {
                     self.reconstruct_gradient();
-                    self.activate_all();
+                    self.n_active = n;
                     match self.select() {
                         Some(ij) => {
                             counter = 1;
@@ -355,183 +459,105 @@ impl Smo<'_, '_> {
             self.update(i, j);
         }
         self.reconstruct_gradient();
-        self.activate_all();
+        self.n_active = n;
         (iter, false)
     }
 
-    #[inline(always)]
-    fn activate_all(&mut self) {
-        if self.n_active < 2 * self.l {
-            self.n_active = 2 * self.l;
-            self.active.fill(1.0);
-            self.refresh_all_flags();
-        }
-    }
-
-    /// Second-order working-set selection over the active variables; `None` when the
-    /// maximal violation is below the tolerance. Ties go to the variable that comes last
-    /// in scan order, as in LIBSVM.
+    /// Second-order working-set selection over the active prefix; `None` when the maximal
+    /// violation is below the tolerance. Returns scan positions; ties go to the later
+    /// position, as in LIBSVM. Unless the order is natural, leaves i's kernel row in scan
+    /// order in `ki`.
     #[inline(always)]
     fn select(&mut self) -> Option<(usize, usize)> {
-        if self.n_active < self.sparse_below {
-            return self.select_sparse();
-        }
-        let l = self.l;
-        let mut vals = std::mem::take(&mut self.vals);
-        let mut vals2 = std::mem::take(&mut self.vals2);
-        // Every slice is cut to length l so the loops below carry no bounds checks and
+        let na = self.n_active;
+        // Every slice is cut to the active length so the loops carry no bounds checks and
         // vectorise; conditions use `&` (no short-circuit) so they become selects.
-        let (gp, gn) = self.g.split_at(l);
-        let (up_p, up_n) = self.up.split_at(l);
-        let (lo_p, lo_n) = self.low.split_at(l);
-        let (gp, gn, up_p, up_n, lo_p, lo_n) = (
-            &gp[..l],
-            &gn[..l],
-            &up_p[..l],
-            &up_n[..l],
-            &lo_p[..l],
-            &lo_n[..l],
+        let (h, up, low, qd) = (
+            &self.h[..na],
+            &self.up[..na],
+            &self.low[..na],
+            &self.qd[..na],
         );
+        let vals = &mut self.vals[..na];
         // i = argmax −s_t G_t over I_up.
-        {
-            let (vp, vn) = vals.split_at_mut(l);
-            let (vp, vn) = (&mut vp[..l], &mut vn[..l]);
-            for m in 0..l {
-                vp[m] = up_p[m] - gp[m];
-                vn[m] = up_n[m] + gn[m];
-            }
+        for ((v, &u), &hk) in vals.iter_mut().zip(up).zip(h) {
+            *v = u - hk;
         }
-        let gmax = max_of(&vals);
-        let result = if gmax == f64::NEG_INFINITY {
-            None
-        } else {
-            let i = self.perm[last_position(&vals, &self.pos, gmax) as usize] as usize;
-            let si = i % l;
-            self.km.ensure(si);
-            let ki = &self.km.row(si)[..l];
-            let qd = &self.km.diag()[..l];
-            let qd_i = qd[si];
-            // j = argmin −b²/ā over I_low with b = gmax + s_t G_t > 0; gmax2 = max s_t G_t.
-            {
-                let (op, on) = vals.split_at_mut(l);
-                let (wp, wn) = vals2.split_at_mut(l);
-                let (op, on, wp, wn) = (&mut op[..l], &mut on[..l], &mut wp[..l], &mut wn[..l]);
-                for m in 0..l {
-                    let a = qd_i + qd[m] - 2.0 * f64::from(ki[m]);
-                    let a = if a > 0.0 { a } else { TAU };
-                    let low_p = lo_p[m] > 0.0;
-                    let vpm = gp[m];
-                    let gd = gmax + vpm;
-                    let obj = -(gd * gd) / a;
-                    op[m] = if low_p & (gd > 0.0) {
-                        obj
-                    } else {
-                        f64::INFINITY
-                    };
-                    wp[m] = if low_p { vpm } else { f64::NEG_INFINITY };
-                    let low_n = lo_n[m] > 0.0;
-                    let vnm = -gn[m];
-                    let gd = gmax + vnm;
-                    let obj = -(gd * gd) / a;
-                    on[m] = if low_n & (gd > 0.0) {
-                        obj
-                    } else {
-                        f64::INFINITY
-                    };
-                    wn[m] = if low_n { vnm } else { f64::NEG_INFINITY };
-                }
-            }
-            let gmax2 = max_of(&vals2);
-            let obj_min = min_of(&vals);
-            if gmax + gmax2 < self.tol || obj_min == f64::INFINITY {
-                None
-            } else {
-                let j = self.perm[last_position(&vals, &self.pos, obj_min) as usize] as usize;
-                Some((i, j))
-            }
-        };
-        self.vals = vals;
-        self.vals2 = vals2;
-        result
-    }
-
-    /// [`select`](Self::select) over the active prefix of the scan order only: the same
-    /// values, the same extremes (exact max/min) and the same ties (the later scan
-    /// position wins: `>=` / `<=` while walking positions upwards).
-    #[inline(always)]
-    fn select_sparse(&mut self) -> Option<(usize, usize)> {
-        let l = self.l;
-        let active = &self.perm[..self.n_active];
-        let (g, up, low) = (&self.g[..2 * l], &self.up[..2 * l], &self.low[..2 * l]);
-        let mut gmax = f64::NEG_INFINITY;
-        let mut i = usize::MAX;
-        for &t in active {
-            let t = t as usize;
-            let v = if t < l { up[t] - g[t] } else { up[t] + g[t] };
-            if v >= gmax {
-                gmax = v;
-                i = t;
-            }
-        }
+        let gmax = max_of(vals);
         if gmax == f64::NEG_INFINITY {
             return None;
         }
-        let si = i % l;
+        let i = last_index(vals, gmax);
+        let si = self.sample[i] as usize;
         self.km.ensure(si);
-        let ki = &self.km.row(si)[..l];
-        let qd = &self.km.diag()[..l];
-        let qd_i = qd[si];
-        let mut gmax2 = f64::NEG_INFINITY;
-        let mut obj_min = f64::INFINITY;
-        let mut j = usize::MAX;
-        for &t in active {
-            let t = t as usize;
-            if low[t] == 0.0 {
-                continue;
-            }
-            let m = if t < l { t } else { t - l };
-            let v = if t < l { g[t] } else { -g[t] };
-            gmax2 = if v > gmax2 { v } else { gmax2 };
-            let gd = gmax + v;
-            if gd > 0.0 {
-                let a = qd_i + qd[m] - 2.0 * f64::from(ki[m]);
-                let a = if a > 0.0 { a } else { TAU };
-                let obj = -(gd * gd) / a;
-                if obj <= obj_min {
-                    obj_min = obj;
-                    j = t;
-                }
-            }
+        let row = self.km.row(si);
+        let qd_i = qd[i];
+        // j = argmin −b²/ā over I_low with b = gmax + s_t G_t > 0; gmax2 = max s_t G_t over
+        // I_low.
+        let low_h = &mut self.vals2[..na];
+        if self.natural {
+            // Scan order = natural order: each half reads the kernel row as it is stored.
+            let l = self.l;
+            let (lo, hi) = (na.min(l), na.saturating_sub(l));
+            let (v0, v1) = vals.split_at_mut(lo);
+            let (w0, w1) = low_h.split_at_mut(lo);
+            scan_j(
+                &h[..lo],
+                &low[..lo],
+                &qd[..lo],
+                &row[..lo],
+                v0,
+                w0,
+                qd_i,
+                gmax,
+            );
+            scan_j(
+                &h[lo..],
+                &low[lo..],
+                &qd[lo..],
+                &row[..hi],
+                v1,
+                w1,
+                qd_i,
+                gmax,
+            );
+        } else {
+            let ki = &mut self.ki[..na];
+            gather(row, &self.sample[..na], ki);
+            scan_j(h, low, qd, ki, vals, low_h, qd_i, gmax);
         }
+        let gmax2 = max_of(low_h);
+        let obj_min = min_of(vals);
         if gmax + gmax2 < self.tol || obj_min == f64::INFINITY {
             None
         } else {
-            Some((i, j))
+            Some((i, last_index(vals, obj_min)))
         }
     }
 
-    /// Solves the two-variable sub-problem on (i, j) and updates G and Ḡ.
+    /// Solves the two-variable sub-problem on positions (i, j) and updates h and Ḡ. Unless
+    /// the scan order is natural, `ki` must hold i's kernel row in scan order (as
+    /// [`select`](Self::select) leaves it).
     #[inline(always)]
     fn update(&mut self, i: usize, j: usize) {
-        let l = self.l;
         let c = self.c;
-        let (si, sj) = (i % l, j % l);
-        let yi = if i < l { 1.0 } else { -1.0 };
-        let yj = if j < l { 1.0 } else { -1.0 };
-        self.km.ensure(si);
+        let na = self.n_active;
+        let (si, sj) = (self.sample[i] as usize, self.sample[j] as usize);
+        let (yi, yj) = (self.sign[i], self.sign[j]);
+        // Row i is held since `select`; a cache holds at least two rows.
         self.km.ensure(sj);
-        let qd = self.km.diag();
         let kij = f64::from(self.km.row(si)[sj]);
+        let (gi, gj) = (yi * self.h[i], yj * self.h[j]);
         let old_i = self.beta[i];
         let old_j = self.beta[j];
         let mut ai = old_i;
         let mut aj = old_j;
-        let mut quad = qd[si] + qd[sj] - 2.0 * kij;
+        let mut quad = self.qd[i] + self.qd[j] - 2.0 * kij;
         if quad <= 0.0 {
             quad = TAU;
         }
         if yi != yj {
-            let delta = (-self.g[i] - self.g[j]) / quad;
+            let delta = (-gi - gj) / quad;
             let diff = ai - aj;
             ai += delta;
             aj += delta;
@@ -554,7 +580,7 @@ impl Smo<'_, '_> {
                 ai = c + diff;
             }
         } else {
-            let delta = (self.g[i] - self.g[j]) / quad;
+            let delta = (gi - gj) / quad;
             let sum = ai + aj;
             ai -= delta;
             aj += delta;
@@ -581,150 +607,124 @@ impl Smo<'_, '_> {
         self.beta[j] = aj;
         self.refresh_flags(i);
         self.refresh_flags(j);
+        // G_t += s_t (s_i Δβ_i K_it + s_j Δβ_j K_jt), so h_t = s_t G_t gains the bracket:
+        // only the active prefix, as in LIBSVM; inactive entries are rebuilt by
+        // `reconstruct_gradient` before they are read again.
         let a = yi * (ai - old_i);
         let b = yj * (aj - old_j);
-        if self.n_active < self.sparse_below {
-            // Only the active gradients, as LIBSVM updates them; the others are rebuilt
-            // by `reconstruct_gradient` before they are read again.
-            let ki = &self.km.row(si)[..l];
-            let kj = &self.km.row(sj)[..l];
-            let g = &mut self.g[..2 * l];
-            for &t in &self.perm[..self.n_active] {
-                let t = t as usize;
-                if t < l {
-                    g[t] += f64::from(ki[t]) * a + f64::from(kj[t]) * b;
-                } else {
-                    let m = t - l;
-                    g[t] -= f64::from(ki[m]) * a + f64::from(kj[m]) * b;
-                }
-            }
+        let (row_i, row_j) = (self.km.row(si), self.km.row(sj));
+        if self.natural {
+            let l = self.l;
+            let (lo, hi) = (na.min(l), na.saturating_sub(l));
+            let (h0, h1) = self.h[..na].split_at_mut(lo);
+            add_step(h0, &row_i[..lo], &row_j[..lo], a, b);
+            add_step(h1, &row_i[..hi], &row_j[..hi], a, b);
         } else {
-            // Inactive gradients are updated too (cheaper than skipping them in a
-            // vectorised loop); they are never read before `reconstruct_gradient`
-            // overwrites them, exactly as LIBSVM rebuilds its never-updated ones.
-            let ki = &self.km.row(si)[..l];
-            let kj = &self.km.row(sj)[..l];
-            let (gp, gn) = self.g.split_at_mut(l);
-            let (gp, gn) = (&mut gp[..l], &mut gn[..l]);
-            for m in 0..l {
-                let u = f64::from(ki[m]) * a + f64::from(kj[m]) * b;
-                gp[m] += u;
-                gn[m] -= u;
-            }
+            let kj = &mut self.kj[..na];
+            gather(row_j, &self.sample[..na], kj);
+            add_step(&mut self.h[..na], &self.ki[..na], kj, a, b);
         }
         let (was_i, was_j) = (old_i >= c, old_j >= c);
         if was_i != (ai >= c) {
-            self.gbar_update(si, if was_i { -c * yi } else { c * yi });
+            self.hbar_update(si, if was_i { -c * yi } else { c * yi });
         }
         if was_j != (aj >= c) {
-            self.gbar_update(sj, if was_j { -c * yj } else { c * yj });
+            self.hbar_update(sj, if was_j { -c * yj } else { c * yj });
         }
     }
 
-    /// Ḡ_t += s_t f K(m, t') over all variables (f = ±C s_m).
+    /// Ḡ_t += s_t f K(m, t') over all 2l variables (f = ±C s_m), i.e. s Ḡ += f K: the
+    /// whole row in scan order.
     #[inline(always)]
-    fn gbar_update(&mut self, m: usize, f: f64) {
-        let l = self.l;
-        let k = self.km.row(m);
-        let (gp, gn) = self.gbar.split_at_mut(l);
-        for ((p, n), &kt) in gp.iter_mut().zip(gn.iter_mut()).zip(k) {
-            let v = f * f64::from(kt);
-            *p += v;
-            *n -= v;
-        }
-    }
-
-    /// Rebuilds the gradient of inactive variables: G_t = Ḡ_t + p_t + Σ_{u free} Q_tu β_u,
-    /// adding the free variables in scan order.
-    #[inline(always)]
-    fn reconstruct_gradient(&mut self) {
-        let l = self.l;
-        let n = 2 * l;
-        if self.n_active == n {
-            return;
-        }
-        for t in 0..n {
-            if self.active[t] == 0.0 {
-                self.g[t] = self.gbar[t] + self.p[t];
+    fn hbar_update(&mut self, m: usize, f: f64) {
+        self.km.ensure(m);
+        let row = self.km.row(m);
+        if self.natural {
+            for half in self.hbar.chunks_mut(self.l) {
+                for (hb, &k) in half.iter_mut().zip(row) {
+                    *hb += f * f64::from(k);
+                }
+            }
+        } else {
+            for (hb, &t) in self.hbar.iter_mut().zip(&self.sample) {
+                *hb += f * f64::from(row[t as usize]);
             }
         }
+    }
+
+    /// Rebuilds the gradient of inactive positions: G_t = Ḡ_t + p_t + Σ_{u free} Q_tu β_u,
+    /// adding the free variables in scan order (h_t = s_t G_t gains s_u β_u K_ut).
+    #[inline(always)]
+    fn reconstruct_gradient(&mut self) {
+        let n = 2 * self.l;
+        let na = self.n_active;
+        if na == n {
+            return;
+        }
+        for k in na..n {
+            self.h[k] = self.hbar[k] + self.hp[k];
+        }
         let c = self.c;
-        for k in 0..self.n_active {
-            let u = self.perm[k] as usize;
+        for u in 0..na {
             let bu = self.beta[u];
             if !(bu > 0.0 && bu < c) {
                 continue;
             }
-            let cu = if u < l { bu } else { -bu };
-            let su = u % l;
+            let cu = self.sign[u] * bu;
+            let su = self.sample[u] as usize;
             self.km.ensure(su);
-            let kr = self.km.row(su);
-            let (gp, gn) = self.g.split_at_mut(l);
-            let (ap, an) = self.active.split_at(l);
-            for m in 0..l {
-                let v = cu * f64::from(kr[m]);
-                if ap[m] == 0.0 {
-                    gp[m] += v;
-                }
-                if an[m] == 0.0 {
-                    gn[m] -= v;
-                }
+            let row = self.km.row(su);
+            for (hk, &t) in self.h[na..].iter_mut().zip(&self.sample[na..]) {
+                *hk += cu * f64::from(row[t as usize]);
             }
         }
     }
 
-    /// Whether variable `t` can leave the active set (it is at a bound and its gradient
-    /// says it cannot join a violating pair).
+    /// Whether the variable at position `k` can leave the active set (it is at a bound and
+    /// its gradient says it cannot join a violating pair).
     #[inline(always)]
-    fn removable(&self, t: usize, gmax1: f64, gmax2: f64) -> bool {
-        let (b, g) = (self.beta[t], self.g[t]);
-        let positive = t < self.l;
+    fn removable(&self, k: usize, gmax1: f64, gmax2: f64) -> bool {
+        let (b, h) = (self.beta[k], self.h[k]);
+        let positive = self.sign[k] > 0.0;
         if b >= self.c {
-            if positive { -g > gmax1 } else { -g > gmax2 }
+            if positive { -h > gmax1 } else { h > gmax2 }
         } else if b <= 0.0 {
-            if positive { g > gmax2 } else { g > gmax1 }
+            if positive { h > gmax2 } else { -h > gmax1 }
         } else {
             false
         }
     }
 
-    /// Shrinking: moves removable variables behind the active prefix of the scan order,
-    /// and un-shrinks once when the violation first drops below 10 × tolerance.
+    /// Shrinking: moves removable variables behind the active prefix (swapping their
+    /// entries with the last active variable that stays), and un-shrinks once when the
+    /// violation first drops below 10 × tolerance.
     #[inline(always)]
     fn shrink(&mut self) {
-        let l = self.l;
-        let c = self.c;
+        let na = self.n_active;
         // gmax1 = max −s G over I_up, gmax2 = max s G over I_low (active variables).
-        let mut gmax1 = f64::NEG_INFINITY;
-        let mut gmax2 = f64::NEG_INFINITY;
-        for t in 0..2 * l {
-            if self.active[t] == 0.0 {
-                continue;
-            }
-            let (b, g) = (self.beta[t], self.g[t]);
-            let sg = if t < l { g } else { -g };
-            if (t < l && b < c) || (t >= l && b > 0.0) {
-                gmax1 = gmax1.max(-sg);
-            }
-            if (t < l && b > 0.0) || (t >= l && b < c) {
-                gmax2 = gmax2.max(sg);
-            }
+        let (h, up, low) = (&self.h[..na], &self.up[..na], &self.low[..na]);
+        let vals = &mut self.vals[..na];
+        for ((v, &u), &hk) in vals.iter_mut().zip(up).zip(h) {
+            *v = u - hk;
         }
+        let gmax1 = max_of(vals);
+        for ((v, &lk), &hk) in vals.iter_mut().zip(low).zip(h) {
+            *v = if lk > 0.0 { hk } else { f64::NEG_INFINITY };
+        }
+        let gmax2 = max_of(vals);
         if !self.unshrunk && gmax1 + gmax2 <= self.tol * 10.0 {
             self.unshrunk = true;
             self.reconstruct_gradient();
-            self.activate_all();
+            self.n_active = 2 * self.l;
         }
         let mut na = self.n_active;
         let mut k = 0;
         while k < na {
-            if self.removable(self.perm[k] as usize, gmax1, gmax2) {
+            if self.removable(k, gmax1, gmax2) {
                 na -= 1;
                 while na > k {
-                    if !self.removable(self.perm[na] as usize, gmax1, gmax2) {
-                        self.perm.swap(k, na);
-                        self.pos[self.perm[k] as usize] = k as f64;
-                        self.pos[self.perm[na] as usize] = na as f64;
+                    if !self.removable(na, gmax1, gmax2) {
+                        self.swap(k, na);
                         break;
                     }
                     na -= 1;
@@ -733,32 +733,26 @@ impl Smo<'_, '_> {
             k += 1;
         }
         self.n_active = na;
-        for (a, &p) in self.active.iter_mut().zip(&self.pos) {
-            *a = if (p as usize) < na { 1.0 } else { 0.0 };
-        }
-        self.refresh_all_flags();
     }
 
     /// ρ: mean of s_t G_t over free variables (in scan order), or the midpoint of the
     /// feasible interval.
     fn rho(&self) -> f64 {
-        let l = self.l;
         let c = self.c;
         let mut ub = f64::INFINITY;
         let mut lb = f64::NEG_INFINITY;
         let mut n_free = 0usize;
         let mut sum_free = 0.0;
-        for &t in &self.perm {
-            let t = t as usize;
-            let positive = t < l;
-            let yg = if positive { self.g[t] } else { -self.g[t] };
-            if self.beta[t] >= c {
+        for k in 0..2 * self.l {
+            let positive = self.sign[k] > 0.0;
+            let yg = self.h[k];
+            if self.beta[k] >= c {
                 if positive {
                     lb = lb.max(yg);
                 } else {
                     ub = ub.min(yg);
                 }
-            } else if self.beta[t] <= 0.0 {
+            } else if self.beta[k] <= 0.0 {
                 if positive {
                     ub = ub.min(yg);
                 } else {
@@ -949,10 +943,10 @@ mod tests {
         }
     }
 
-    fn with_sparse_below<T>(limit: usize, f: impl FnOnce() -> T) -> T {
-        SPARSE_BELOW_OVERRIDE.with(|c| c.set(Some(limit)));
+    fn always_gathering<T>(f: impl FnOnce() -> T) -> T {
+        ALWAYS_GATHER.with(|c| c.set(true));
         let out = f();
-        SPARSE_BELOW_OVERRIDE.with(|c| c.set(None));
+        ALWAYS_GATHER.with(|c| c.set(false));
         out
     }
 
@@ -977,18 +971,28 @@ mod tests {
         }
     }
 
-    /// Walking only the active variables (after shrinking) and sweeping all 2l of them
-    /// take the same steps to the same solution, bit for bit.
+    /// Reading the kernel rows in place (while the scan order is natural) and copying them
+    /// into scan order take the same steps to the same solution, bit for bit; with and
+    /// without shrinking (without, the order stays natural throughout).
     #[test]
     fn gathered_and_contiguous_walks_give_identical_solutions() {
-        for (c, epsilon, gamma, tol) in [(8.0, 0.005, 12.5, 1e-6), (1.0, 0.05, 0.7, 1e-3)] {
-            let case = wavy_case(301, c, epsilon, gamma, true);
-            let dense = with_sparse_below(0, || run(&case, tol).0);
-            let sparse = with_sparse_below(usize::MAX, || run(&case, tol).0);
+        for (c, epsilon, gamma, tol, shrinking) in [
+            (8.0, 0.005, 12.5, 1e-6, true),
+            (1.0, 0.05, 0.7, 1e-3, true),
+            (5.0, 0.01, 4.0, 1e-6, false),
+        ] {
+            let case = wavy_case(301, c, epsilon, gamma, shrinking);
+            let dense = run(&case, tol).0;
+            let sparse = always_gathering(|| run(&case, tol).0);
             assert_eq!(dense.iterations, sparse.iterations);
             assert!(dense.iterations > 0);
             assert_eq!(dense.rho.to_bits(), sparse.rho.to_bits());
-            for (a, b) in dense.beta.iter().zip(&sparse.beta) {
+            for (a, b) in dense
+                .beta
+                .iter()
+                .chain(&dense.grad)
+                .zip(sparse.beta.iter().chain(&sparse.grad))
+            {
                 assert_eq!(a.to_bits(), b.to_bits());
             }
         }
