@@ -280,7 +280,15 @@ impl<'a> KernelMatrix<'a> {
         // read (`slot_of`), so stale contents are harmless, and a swarm's thousands of fits
         // skip allocating and page-faulting n² floats each time.
         let mut data = KERNEL_BUFFER.with(|b| std::mem::take(&mut *b.borrow_mut()));
-        data.resize(slots * n, 0.0);
+        if data.capacity() < slots * n {
+            // No buffer large enough: a fresh zeroed allocation (the allocator's zeroed
+            // pages, mapped on first write) instead of growing by writing zeros, so a fit
+            // faults in only the rows it fills. At n = 12,000 writing the whole 200 MiB
+            // first was a third of a short solve's time.
+            data = vec![0.0; slots * n];
+        } else {
+            data.resize(slots * n, 0.0);
+        }
         Self {
             n,
             source,
