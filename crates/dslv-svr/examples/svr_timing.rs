@@ -27,16 +27,43 @@ fn minimum(v: &[f64]) -> f64 {
     v.iter().copied().fold(f64::INFINITY, f64::min)
 }
 
-/// CPU time this thread has run, ms (Linux's schedstat, nanoseconds; NaN elsewhere).
+/// CPU time this thread has run, ms: `clock_gettime(CLOCK_THREAD_CPUTIME_ID)`, the clock
+/// behind Python's `time.thread_time` that the grid uses for LIBSVM and scikit-learn (Linux
+/// x86-64; NaN elsewhere). `/proc/thread-self/schedstat`, read before, advanced only at
+/// scheduler ticks on some kernels (4 ms steps), so a fit of a few ms read as 0.
+#[cfg(all(target_os = "linux", target_arch = "x86_64"))]
 fn thread_cpu_ms() -> f64 {
-    std::fs::read_to_string("/proc/thread-self/schedstat")
-        .ok()
-        .and_then(|s| {
-            s.split_whitespace()
-                .next()
-                .and_then(|v| v.parse::<f64>().ok())
-        })
-        .map_or(f64::NAN, |ns| ns / 1e6)
+    /// `struct timespec` on x86-64 Linux (`time_t` and `long` are 64-bit).
+    #[repr(C)]
+    struct Timespec {
+        tv_sec: i64,
+        tv_nsec: i64,
+    }
+    const CLOCK_THREAD_CPUTIME_ID: i32 = 3;
+    #[allow(unsafe_code)]
+    // SAFETY: the C library the standard library links declares
+    // `int clock_gettime(clockid_t, struct timespec *)` with `clockid_t` = int; `Timespec`
+    // has that struct's layout on this target.
+    unsafe extern "C" {
+        fn clock_gettime(clock: i32, ts: *mut Timespec) -> i32;
+    }
+    let mut ts = Timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    #[allow(unsafe_code)]
+    // SAFETY: `ts` is a valid, writable `Timespec` for the duration of the call.
+    let rc = unsafe { clock_gettime(CLOCK_THREAD_CPUTIME_ID, &mut ts) };
+    if rc == 0 {
+        ts.tv_sec as f64 * 1e3 + ts.tv_nsec as f64 / 1e6
+    } else {
+        f64::NAN
+    }
+}
+
+#[cfg(not(all(target_os = "linux", target_arch = "x86_64")))]
+fn thread_cpu_ms() -> f64 {
+    f64::NAN
 }
 
 /// Peak resident set of this process in MiB (Linux; NaN elsewhere).
