@@ -93,6 +93,9 @@ struct Smo<'k, 'a> {
     /// the row as it is) instead of a gathered copy. Until the first shrink that swaps,
     /// which is every iteration of a short solve, this saves the two copies.
     natural: bool,
+    /// Ascending positions whose variable is not the one natural order puts there (they
+    /// changed places in a shrink), or all of them when the solver must always gather.
+    displaced: Vec<u32>,
     unshrunk: bool,
     /// Scratch, 2l each: the selection's values (two arrays), and the kernel rows of the
     /// working pair gathered into scan order (valid on the active prefix).
@@ -226,7 +229,8 @@ thread_local! {
     static ALWAYS_GATHER: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
 }
 
-/// Whether the solver may read kernel rows in place while the scan order is natural.
+/// Whether the solver may read kernel rows in place while the scan order is natural, and
+/// copy them in natural order and patch the few displaced entries after.
 fn read_rows_in_place() -> bool {
     #[cfg(test)]
     if ALWAYS_GATHER.with(std::cell::Cell::get) {
@@ -284,6 +288,11 @@ pub(crate) fn solve(km: &mut KernelMatrix<'_>, prob: SmoProblem<'_>) -> SmoSolut
         var: (0..n as u32).collect(),
         n_active: n,
         natural: read_rows_in_place(),
+        displaced: if read_rows_in_place() {
+            Vec::new()
+        } else {
+            (0..n as u32).collect()
+        },
         unshrunk: false,
         vals: vec![0.0; n],
         vals2: vec![0.0; n],
@@ -373,7 +382,6 @@ impl Smo<'_, '_> {
 
     /// Exchanges the variables at positions `a` and `b` in every per-variable array.
     fn swap(&mut self, a: usize, b: usize) {
-        self.natural = false;
         self.h.swap(a, b);
         self.beta.swap(a, b);
         self.hbar.swap(a, b);
@@ -384,6 +392,47 @@ impl Smo<'_, '_> {
         self.qd.swap(a, b);
         self.sample.swap(a, b);
         self.var.swap(a, b);
+    }
+
+    /// Records which positions hold a variable out of its natural place, after a shrink
+    /// has exchanged some (`natural` then ends).
+    fn note_displaced(&mut self) {
+        if !read_rows_in_place() {
+            return; // every position stays listed: always gather
+        }
+        self.displaced.clear();
+        let (var, displaced) = (&self.var, &mut self.displaced);
+        displaced.extend((0..var.len() as u32).filter(|&k| var[k as usize] != k));
+        self.natural &= self.displaced.is_empty();
+    }
+
+    /// `out[k]` = K(m, sample[k]) for k < `out.len()`, m the sample of `row`: the row in
+    /// scan order. While at most a quarter of those positions are displaced (a shrink that
+    /// removes a handful of variables swaps a handful of pairs, and a solve whose active
+    /// set stays large keeps that order for thousands of iterations), the row is copied in
+    /// natural order (contiguous, vectorised) and only the displaced entries are patched
+    /// through `sample`; otherwise every entry is gathered (a scalar loop, about as dear
+    /// per entry as all the scans together). Both give the same values. On the PSO
+    /// fitness bench's fit (99 % of the variables stay active, 10,370 iterations) the
+    /// patched copy took the fit from 76–84 ms with gathers back to 64–66 ms, the
+    /// natural-order solver's 62–68 ms (minima of 15 fits, alternating builds).
+    #[inline(always)]
+    fn fetch(row: &[f32], sample: &[u32], displaced: &[u32], out: &mut [f64]) {
+        let len = out.len();
+        let d = displaced.partition_point(|&p| (p as usize) < len);
+        if 4 * d > len {
+            gather(row, &sample[..len], out);
+            return;
+        }
+        for half in out.chunks_mut(row.len()) {
+            for (o, &k) in half.iter_mut().zip(row) {
+                *o = f64::from(k);
+            }
+        }
+        for &p in &displaced[..d] {
+            let p = p as usize;
+            out[p] = f64::from(row[sample[p] as usize]);
+        }
     }
 
     /// At β = 0 (every variable active, h = s p) the maximal violation is
@@ -523,7 +572,7 @@ impl Smo<'_, '_> {
             );
         } else {
             let ki = &mut self.ki[..na];
-            gather(row, &self.sample[..na], ki);
+            Self::fetch(row, &self.sample, &self.displaced, ki);
             scan_j(h, low, qd, ki, vals, low_h, qd_i, gmax);
         }
         let gmax2 = max_of(low_h);
@@ -621,7 +670,7 @@ impl Smo<'_, '_> {
             add_step(h1, &row_i[..hi], &row_j[..hi], a, b);
         } else {
             let kj = &mut self.kj[..na];
-            gather(row_j, &self.sample[..na], kj);
+            Self::fetch(row_j, &self.sample, &self.displaced, kj);
             add_step(&mut self.h[..na], &self.ki[..na], kj, a, b);
         }
         let (was_i, was_j) = (old_i >= c, old_j >= c);
@@ -719,12 +768,14 @@ impl Smo<'_, '_> {
         }
         let mut na = self.n_active;
         let mut k = 0;
+        let mut swapped = false;
         while k < na {
             if self.removable(k, gmax1, gmax2) {
                 na -= 1;
                 while na > k {
                     if !self.removable(na, gmax1, gmax2) {
                         self.swap(k, na);
+                        swapped = true;
                         break;
                     }
                     na -= 1;
@@ -733,6 +784,9 @@ impl Smo<'_, '_> {
             k += 1;
         }
         self.n_active = na;
+        if swapped {
+            self.note_displaced();
+        }
     }
 
     /// ρ: mean of s_t G_t over free variables (in scan order), or the midpoint of the
