@@ -269,6 +269,26 @@ pub(crate) fn solve(km: &mut KernelMatrix<'_>, prob: SmoProblem<'_>) -> SmoSolut
         }
         None => vec![0.0; n],
     };
+    // Answered before any solver state is built: on the fits where zero is optimal (a
+    // tube wider than the targets' spread) building the scan-order arrays cost more than
+    // the rest of the fit.
+    if zero_is_optimal(&p, &beta, prob.tolerance) {
+        let rho = rho_of(
+            (0..n).map(|t| {
+                let positive = t < l;
+                (positive, if positive { p[t] } else { -p[t] }, 0.0)
+            }),
+            prob.c,
+        );
+        return SmoSolution {
+            beta,
+            grad: p,
+            rho,
+            iterations: 0,
+            converged: true,
+            objective: 0.0,
+        };
+    }
     // G and Ḡ in natural order (the scan order starts as the identity).
     let (g, gbar) = init_gradient(km, &beta, &p, prob.c);
     let sign: Vec<f64> = (0..n).map(|t| if t < l { 1.0 } else { -1.0 }).collect();
@@ -329,6 +349,54 @@ pub(crate) fn solve(km: &mut KernelMatrix<'_>, prob: SmoProblem<'_>) -> SmoSolut
         iterations,
         converged,
         objective: objective / 2.0,
+    }
+}
+
+/// At β = 0 (every variable active, G = p) the maximal violation is
+/// max_t(y_t − ε) + max_t(−y_t − ε) = range(y) − 2ε, read off the linear term without any
+/// kernel row: when it is below the tolerance, zero is the solution and the fit needs no
+/// kernel row at all. The same values and test as the first working-set selection would
+/// make, so the result is unchanged. `p` and `beta` in natural order.
+fn zero_is_optimal(p: &[f64], beta: &[f64], tol: f64) -> bool {
+    if beta.iter().any(|&b| b != 0.0) {
+        return false;
+    }
+    let (pp, pn) = p.split_at(p.len() / 2);
+    // −s_t G_t over I_up (the α half at 0 < C) and s_t G_t = −G_t over I_low (the α* half).
+    let gmax = pp.iter().fold(f64::NEG_INFINITY, |m, &v| m.max(-v));
+    let gmax2 = pn.iter().fold(f64::NEG_INFINITY, |m, &v| m.max(-v));
+    gmax + gmax2 < tol
+}
+
+/// ρ from (is on the α half, s_t G_t, β_t) of every variable in scan order: the mean of
+/// s_t G_t over free variables, or the midpoint of the feasible interval.
+fn rho_of(vars: impl Iterator<Item = (bool, f64, f64)>, c: f64) -> f64 {
+    let mut ub = f64::INFINITY;
+    let mut lb = f64::NEG_INFINITY;
+    let mut n_free = 0usize;
+    let mut sum_free = 0.0;
+    for (positive, yg, b) in vars {
+        if b >= c {
+            if positive {
+                lb = lb.max(yg);
+            } else {
+                ub = ub.min(yg);
+            }
+        } else if b <= 0.0 {
+            if positive {
+                ub = ub.min(yg);
+            } else {
+                lb = lb.max(yg);
+            }
+        } else {
+            n_free += 1;
+            sum_free += yg;
+        }
+    }
+    if n_free > 0 {
+        sum_free / n_free as f64
+    } else {
+        (ub + lb) / 2.0
     }
 }
 
@@ -435,23 +503,6 @@ impl Smo<'_, '_> {
         }
     }
 
-    /// At β = 0 (every variable active, h = s p) the maximal violation is
-    /// max_t(y_t − ε) + max_t(−y_t − ε) = range(y) − 2ε, read off the gradient without any
-    /// kernel row: when it is below the tolerance (a tube wider than the targets' spread),
-    /// zero is the solution and the fit needs no kernel row at all. The same values and
-    /// test as the first [`select`](Self::select), so the result is unchanged.
-    fn zero_start_is_optimal(&self) -> bool {
-        let l = self.l;
-        if self.n_active != 2 * l || self.beta.iter().any(|&b| b != 0.0) {
-            return false;
-        }
-        // The scan order is still the identity: α half, then α* half.
-        let (hp, hn) = self.h.split_at(l);
-        let gmax = hp.iter().fold(f64::NEG_INFINITY, |m, &h| m.max(-h));
-        let gmax2 = hn.iter().fold(f64::NEG_INFINITY, |m, &h| m.max(h));
-        gmax + gmax2 < self.tol
-    }
-
     /// Runs SMO to convergence (or the iteration limit): the AVX2 copy of the loop when
     /// the CPU has it, the portable one otherwise (bit-identical results, see `simd`).
     fn run(&mut self, shrinking: bool, max_iter: usize) -> (usize, bool) {
@@ -475,9 +526,6 @@ impl Smo<'_, '_> {
 
     #[inline(always)]
     fn run_portable(&mut self, shrinking: bool, max_iter: usize) -> (usize, bool) {
-        if self.zero_start_is_optimal() {
-            return (0, true);
-        }
         let n = 2 * self.l;
         let period = n.min(1000);
         let mut counter = period + 1;
@@ -792,36 +840,10 @@ impl Smo<'_, '_> {
     /// ρ: mean of s_t G_t over free variables (in scan order), or the midpoint of the
     /// feasible interval.
     fn rho(&self) -> f64 {
-        let c = self.c;
-        let mut ub = f64::INFINITY;
-        let mut lb = f64::NEG_INFINITY;
-        let mut n_free = 0usize;
-        let mut sum_free = 0.0;
-        for k in 0..2 * self.l {
-            let positive = self.sign[k] > 0.0;
-            let yg = self.h[k];
-            if self.beta[k] >= c {
-                if positive {
-                    lb = lb.max(yg);
-                } else {
-                    ub = ub.min(yg);
-                }
-            } else if self.beta[k] <= 0.0 {
-                if positive {
-                    ub = ub.min(yg);
-                } else {
-                    lb = lb.max(yg);
-                }
-            } else {
-                n_free += 1;
-                sum_free += yg;
-            }
-        }
-        if n_free > 0 {
-            sum_free / n_free as f64
-        } else {
-            (ub + lb) / 2.0
-        }
+        rho_of(
+            (0..2 * self.l).map(|k| (self.sign[k] > 0.0, self.h[k], self.beta[k])),
+            self.c,
+        )
     }
 }
 
