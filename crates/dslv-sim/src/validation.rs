@@ -236,13 +236,17 @@ fn straight_line_terminal_speed_and_time_constant_match_the_drag_law() {
 /// and the hull keep rocking on the soil's elastic unloading branch (±5 % of v∞ after 60 s
 /// of this test's force drive), so a terminal speed is the mean, not the last sample.
 fn mean_vx(traj: &Trajectory, from: f64, to: f64) -> f64 {
-    let v: Vec<f64> = traj
-        .samples
+    let seg = window(traj, from, to);
+    seg.iter().map(|s| s.vx.0).sum::<f64>() / seg.len() as f64
+}
+
+/// The states of a trajectory's samples in `from..=to` \[s\].
+fn window(traj: &Trajectory, from: f64, to: f64) -> Vec<dslv_types::VehicleState> {
+    traj.samples
         .iter()
         .filter(|s| (from..=to).contains(&s.t.0))
-        .map(|s| s.state.vx.0)
-        .collect();
-    v.iter().sum::<f64>() / v.len() as f64
+        .map(|s| s.state)
+        .collect()
 }
 
 /// Pulls the vehicle backwards with locked belts, ramping the pull in over `RAMP_S`, and
@@ -370,15 +374,23 @@ fn steady_turns_match_an_independent_solution_of_wongs_skid_steering() {
     stiff.soil.shear_modulus_m = 0.005;
     let outer = 0.4;
     let mut fails = Vec::new();
+    // What each run checks: the radius always; `Step5` runs give the sideslip gap the 1 ms
+    // runs must beat, `Step1` runs check the sideslip itself.
+    #[derive(PartialEq)]
+    enum Run {
+        Step5,
+        Step1,
+        RadiusOnly,
+    }
     let (mut coarse_gaps, mut fine_gaps) = (Vec::new(), Vec::new());
-    for (c, inner, check_sideslip) in [
-        (&strong, 0.3, false),
-        (&strong, 0.2, false),
-        (&strong, 0.1, false),
-        (&fine, 0.3, true),
-        (&fine, 0.2, true),
-        (&fine, 0.1, true),
-        (&stiff, 0.2, false),
+    for (c, inner, run) in [
+        (&strong, 0.3, Run::Step5),
+        (&strong, 0.2, Run::Step5),
+        (&strong, 0.1, Run::Step5),
+        (&fine, 0.3, Run::Step1),
+        (&fine, 0.2, Run::Step1),
+        (&fine, 0.1, Run::Step1),
+        (&stiff, 0.2, Run::RadiusOnly),
     ] {
         let classic = turn_problem(c, [inner, outer]);
         let want = classic.solve().expect("solver converges");
@@ -392,10 +404,10 @@ fn steady_turns_match_an_independent_solution_of_wongs_skid_steering() {
         let (r, beta) = (u / omega, v.atan2(u));
         let kinematic = 0.5 * c.tracks.centre_distance_m * (outer + inner) / (outer - inner);
         let gap = rel_err(beta, hyst.sideslip());
-        if std::ptr::eq(c, &strong) {
-            coarse_gaps.push((inner, gap));
-        } else if check_sideslip {
-            fine_gaps.push((inner, gap));
+        match run {
+            Run::Step5 => coarse_gaps.push((inner, gap)),
+            Run::Step1 => fine_gaps.push((inner, gap)),
+            Run::RadiusOnly => {}
         }
         eprintln!(
             "turn {inner}/{outer} m/s, {} shoes, dt {} ms, c = {} Pa: R {r:.4} m (Wong {:.4}, \
@@ -411,7 +423,7 @@ fn steady_turns_match_an_independent_solution_of_wongs_skid_steering() {
             100.0 * (beta / hyst.sideslip() - 1.0)
         );
         if rel_err(r, want.radius()) > TURN_REL_TOL
-            || (check_sideslip && gap > TURN_REL_TOL)
+            || (run == Run::Step1 && gap > TURN_REL_TOL)
             || r < kinematic * 1.1
         {
             fails.push((inner, c.integration.dt_ms, r, beta, want, hyst));
@@ -1043,12 +1055,7 @@ fn pivot_turn_resists_with_wongs_turning_moment() {
 /// Standard deviation of the distance from the mean position over `from..to` \[s\], and of
 /// vx, of a trajectory.
 fn sway(traj: &Trajectory, from: f64, to: f64) -> (f64, f64) {
-    let seg: Vec<_> = traj
-        .samples
-        .iter()
-        .filter(|x| x.t.0 >= from && x.t.0 <= to)
-        .map(|x| x.state)
-        .collect();
+    let seg = window(traj, from, to);
     let n = seg.len() as f64;
     let mean = |f: &dyn Fn(&dslv_types::VehicleState) -> f64| seg.iter().map(f).sum::<f64>() / n;
     let (mx, my, mv) = (mean(&|s| s.x.0), mean(&|s| s.y.0), mean(&|s| s.vx.0));
